@@ -357,3 +357,29 @@ def test_empty_layers_and_tiny_inputs(homology):
     assert res.layer_view(10).air_outside.all()
     nothing = run(np.zeros((0, 3)), homology=homology)
     assert nothing.filled.nodes == 0 and nothing.empty.regions == 1
+
+
+# -- the graph as columns ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("shape", ["washer", "arch", "floating", "torus", "box"])
+@pytest.mark.parametrize("persistence", [False, True])
+def test_column_summary_equals_the_networkx_reference(shape, persistence):
+    """MapperGraph.summary (columns) gives what summarise_graph gives on the same graph as networkx.
+
+    The shapes cover islands (floating block), cycles (arch, torus), holes, the cloud's second
+    solid pass (washer, box) and hole sizes.
+    """
+    from gatekeeper.topology.mapper import summarise_graph
+
+    pts = {"washer": washer, "arch": arch_on_base, "floating": lambda: floating_block()[0], "torus": torus,
+           "box": box_surface}[shape]()
+    res = run(pts, persistence=persistence)
+    for table, summary in ((res.filled_table, res.filled), (res.solid_table, res.solid)):
+        graph = table.to_networkx()
+        assert graph.number_of_nodes() == table.number_of_nodes() == summary.nodes
+        assert graph.number_of_edges() == table.number_of_edges() == summary.edges
+        assert summary == summarise_graph(graph, res.grid)
+        # the networkx view's node order is layer by layer, components in order
+        assert list(graph.nodes) == sorted(graph.nodes)
+    assert res.filled.islands == sum(a["island"] for _, a in res.filled_graph.nodes(data=True))
+    assert res.filled.islands == (1 if shape == "floating" else 0)

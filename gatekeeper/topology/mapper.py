@@ -1,21 +1,27 @@
-"""Mapper graphs of layer components (networkx), and their summaries.
+"""Mapper graphs of layer components, kept as per-layer columns, and their summaries.
 
 A node is (layer, component); an edge joins components of layers i and i + 1 that share a
 point of the overlap band (../shared/TOPOLOGY.md). The band's points have a cell in both
 layers' images, so the edges are the distinct pairs of labels read at those cells, each pair
 once (sorted and de-duplicated: a doubled edge would double the cycle rank).
+
+The graph is held as columns per layer (`LayerNodes`, `MapperGraph`): a fine job has 10^4 to
+10^5 nodes, and a networkx graph of dicts cost more than every topology kernel together
+(building it and reading it back for the summary). The summary is computed on the columns;
+`MapperGraph.to_networkx` builds the same graph as networkx for the reports and ``--graph``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from itertools import repeat
 
 import networkx as nx
 import numpy as np
 
 from gatekeeper.results import GraphSummary, HoleInfo
 
-__all__ = ["CellLabels", "component_attributes", "band_edges", "summarise_graph"]
+__all__ = ["CellLabels", "LayerNodes", "MapperGraph", "component_attributes", "band_edges", "summarise_graph"]
 
 
 @dataclass
@@ -85,10 +91,62 @@ class CellLabels:
         return out
 
 
+@dataclass
+class LayerNodes:
+    """One layer's nodes as columns: the attributes of nodes (layer, 0) .. (layer, n - 1).
+
+    Attributes
+    ----------
+    layer : int
+    z_mm : float
+        Bottom of the layer, mm.
+    cells : ndarray, shape (n,) int64
+        Cells per component.
+    bbox_mm : ndarray, shape (n, 4) float64
+        [xmin, ymin, xmax, ymax] of each component's cells (cell edges), mm.
+    centroid_mm : ndarray, shape (n, 2) float64
+        Mean of its cell centres [x, y], mm.
+    holes : ndarray, shape (n,) int64
+    hole_sizes : list of n lists of HoleInfo, or None
+    """
+
+    layer: int
+    z_mm: float
+    cells: np.ndarray
+    bbox_mm: np.ndarray
+    centroid_mm: np.ndarray
+    holes: np.ndarray
+    hole_sizes: list | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.cells)
+
+    @classmethod
+    def empty(cls, layer: int, z_mm: float) -> "LayerNodes":
+        return cls(layer, z_mm, np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 2)), np.zeros(0, np.int64))
+
+    def attributes(self, island: np.ndarray | None = None) -> list[tuple]:
+        """Node tuples ((layer, k), attrs) as networkx takes them; `island` (n,) bool or None (all False).
+
+        attrs: layer, component, z_mm, cells, bbox_mm, centroid_mm, holes, hole_sizes, island.
+        """
+        layer, z = self.layer, self.z_mm
+        sizes = self.hole_sizes if self.hole_sizes is not None else repeat(None, self.n)
+        islands = island.tolist() if island is not None else repeat(False, self.n)
+        return [
+            ((layer, k), {"layer": layer, "component": k, "z_mm": z, "cells": c, "bbox_mm": bb,
+                          "centroid_mm": cm, "holes": h, "hole_sizes": hs, "island": isl})
+            for k, (c, bb, cm, h, hs, isl) in enumerate(zip(
+                self.cells.tolist(), self.bbox_mm.tolist(), self.centroid_mm.tolist(), self.holes.tolist(),
+                sizes, islands))
+        ]
+
+
 def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
                          hole_sizes: list[list[HoleInfo]] | None = None,
-                         extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[tuple]:
-    """Node tuples ((layer, k), attrs) for the components of one layer.
+                         extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> LayerNodes:
+    """The node columns of one layer's components.
 
     Parameters
     ----------
@@ -103,10 +161,7 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
 
     Returns
     -------
-    list of ((layer, k), dict)
-        attrs: layer, component, z_mm (layer bottom), cells, bbox_mm [xmin, ymin, xmax, ymax]
-        (cell edges, mm), centroid_mm [x, y] (mean of cell centres, mm), holes, hole_sizes,
-        island (False here; set by `summarise_graph`).
+    LayerNodes
 
     Notes
     -----
@@ -118,13 +173,14 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
     >>> from gatekeeper.topology.layers import LayerGrid
     >>> g = LayerGrid.covering(np.array([[0, 0, 0], [3, 3, 1.0]]), 1.0, 1.0, 0.5)
     >>> labels = np.zeros((3, 3), dtype=np.int32); labels[1, 1] = 1
-    >>> node, attrs = component_attributes(CellLabels.from_image(labels, -1, -1), g, 0, np.array([0]))[0]
-    >>> (node, attrs["cells"], attrs["bbox_mm"], attrs["centroid_mm"])
-    ((0, 0), 1, [0.0, 0.0, 1.0, 1.0], [0.5, 0.5])
+    >>> nodes = component_attributes(CellLabels.from_image(labels, -1, -1), g, 0, np.array([0]))
+    >>> (nodes.cells.tolist(), nodes.bbox_mm.tolist(), nodes.centroid_mm.tolist())
+    ([1], [[0.0, 0.0, 1.0, 1.0]], [[0.5, 0.5]])
     """
     n = comp.n
+    z = grid.layer_bottom(layer)
     if n == 0:
-        return []
+        return LayerNodes.empty(layer, z)
     if comp.image is not None:
         return _dense_attributes(comp, grid, layer, holes, hole_sizes)
     rr, cc = np.divmod(comp.cells, comp.width)  # (k,) crop rows and columns
@@ -136,8 +192,9 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
         cells = cells + extra[0]
         sum_r, sum_c = sum_r + extra[1], sum_c + extra[2]
     r = grid.xy_mm
-    cx = grid.x0 + (sum_c / cells + 0.5) * r  # (n,) mm
-    cy = grid.y0 + (sum_r / cells + 0.5) * r
+    centroid = np.empty((n, 2))
+    centroid[:, 0] = grid.x0 + (sum_c / cells + 0.5) * r  # (n,) mm
+    centroid[:, 1] = grid.y0 + (sum_r / cells + 0.5) * r
     if n <= 16:  # a pass per component beats sorting a big solid's cells
         lo_c, hi_c, lo_r, hi_r = (np.empty(n, np.int64) for _ in range(4))
         for k in range(n):
@@ -149,32 +206,27 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
         starts = np.flatnonzero(np.r_[True, lab[order][1:] != lab[order][:-1]])
         lo_c, hi_c = np.minimum.reduceat(cc[order], starts), np.maximum.reduceat(cc[order], starts)
         lo_r, hi_r = np.minimum.reduceat(rr[order], starts), np.maximum.reduceat(rr[order], starts)
-    xmin = grid.x0 + (lo_c + comp.col0) * r
-    xmax = grid.x0 + (hi_c + comp.col0 + 1) * r
-    ymin = grid.y0 + (lo_r + comp.row0) * r
-    ymax = grid.y0 + (hi_r + comp.row0 + 1) * r
-    z = grid.layer_bottom(layer)
-    sizes = hole_sizes if hole_sizes is not None else [None] * n
-    return [
-        ((layer, k), {"layer": layer, "component": k, "z_mm": z, "cells": c, "bbox_mm": [x0, y0, x1, y1],
-                      "centroid_mm": [mx, my], "holes": h, "hole_sizes": hs, "island": False})
-        for k, (c, x0, y0, x1, y1, mx, my, h, hs) in enumerate(zip(
-            cells.tolist(), xmin.tolist(), ymin.tolist(), xmax.tolist(), ymax.tolist(), cx.tolist(), cy.tolist(),
-            np.asarray(holes).tolist(), sizes))
-    ]
+    bbox = np.empty((n, 4))
+    bbox[:, 0] = grid.x0 + (lo_c + comp.col0) * r
+    bbox[:, 1] = grid.y0 + (lo_r + comp.row0) * r
+    bbox[:, 2] = grid.x0 + (hi_c + comp.col0 + 1) * r
+    bbox[:, 3] = grid.y0 + (hi_r + comp.row0 + 1) * r
+    return LayerNodes(layer, z, cells.astype(np.int64), bbox, centroid, np.asarray(holes, dtype=np.int64).reshape(n),
+                      hole_sizes)
 
 
-def _dense_attributes(comp: CellLabels, grid, layer, holes, hole_sizes) -> list[tuple]:
+def _dense_attributes(comp: CellLabels, grid, layer, holes, hole_sizes) -> LayerNodes:
     """component_attributes from a dense label image: per component, row and column counts
     over its bounding box (O(bbox) each), cheaper than listing a filled-in solid's cells."""
     from scipy import ndimage
 
     r = grid.xy_mm
-    z = grid.layer_bottom(layer)
-    out = []
+    n = comp.n
     h, w = comp.image.shape
-    boxes = (ndimage.find_objects(comp.image, max_label=comp.n) if comp.n > 4 else
-             [(slice(0, h), slice(0, w))] * comp.n)
+    boxes = (ndimage.find_objects(comp.image, max_label=n) if n > 4 else [(slice(0, h), slice(0, w))] * n)
+    cells = np.empty(n, np.int64)
+    bbox = np.empty((n, 4))
+    centroid = np.empty((n, 2))
     for k, (ys, xs) in enumerate(boxes):
         mine = comp.image[ys, xs] == k + 1
         per_row = np.count_nonzero(mine, axis=1)
@@ -184,17 +236,14 @@ def _dense_attributes(comp: CellLabels, grid, layer, holes, hole_sizes) -> list[
         ys = slice(ys.start + rows[0], ys.start + rows[-1] + 1)
         xs = slice(xs.start + cols[0], xs.start + cols[-1] + 1)
         per_row, per_col = per_row[rows[0]:rows[-1] + 1], per_col[cols[0]:cols[-1] + 1]
-        cells = int(per_row.sum())
-        my = float(per_row @ np.arange(ys.start, ys.stop)) / cells
-        mx = float(per_col @ np.arange(xs.start, xs.stop)) / cells
-        out.append(((layer, k), {
-            "layer": layer, "component": k, "z_mm": z, "cells": cells,
-            "bbox_mm": [float(grid.x0 + (xs.start + comp.col0) * r), float(grid.y0 + (ys.start + comp.row0) * r),
-                        float(grid.x0 + (xs.stop + comp.col0) * r), float(grid.y0 + (ys.stop + comp.row0) * r)],
-            "centroid_mm": [float(grid.x0 + (mx + comp.col0 + 0.5) * r), float(grid.y0 + (my + comp.row0 + 0.5) * r)],
-            "holes": int(holes[k]), "hole_sizes": None if hole_sizes is None else hole_sizes[k], "island": False,
-        }))
-    return out
+        cells[k] = int(per_row.sum())
+        my = float(per_row @ np.arange(ys.start, ys.stop)) / cells[k]
+        mx = float(per_col @ np.arange(xs.start, xs.stop)) / cells[k]
+        bbox[k] = [grid.x0 + (xs.start + comp.col0) * r, grid.y0 + (ys.start + comp.row0) * r,
+                   grid.x0 + (xs.stop + comp.col0) * r, grid.y0 + (ys.stop + comp.row0) * r]
+        centroid[k] = [grid.x0 + (mx + comp.col0 + 0.5) * r, grid.y0 + (my + comp.row0 + 0.5) * r]
+    return LayerNodes(layer, grid.layer_bottom(layer), cells, bbox, centroid,
+                      np.asarray(holes, dtype=np.int64).reshape(n), hole_sizes)
 
 
 def band_edges(band_cells: np.ndarray, nx_cells: int, lower: CellLabels, upper: CellLabels) -> np.ndarray:
@@ -232,9 +281,132 @@ def band_edges(band_cells: np.ndarray, nx_cells: int, lower: CellLabels, upper: 
     return np.column_stack(np.divmod(key, span)).astype(np.int64).reshape(-1, 2)
 
 
+@dataclass
+class MapperGraph:
+    """A Mapper graph of layer components, as columns per layer.
+
+    Attributes
+    ----------
+    layers : list of LayerNodes
+        One entry per layer of the grid (LayerNodes.empty for a layer without components).
+    edges : list of ndarray, shape (m, 2) int64
+        edges[i] joins layer i - 1 and layer i: rows (component in i - 1, component in i),
+        sorted, each pair once; edges[0] is empty.
+
+    Notes
+    -----
+    Node (layer, k) is component k of layer `layer`, the name networkx and the reports use.
+    Replacing a layer's nodes (`set_layer`) keeps its edges; the caller sets them again when
+    its labels changed.
+    """
+
+    layers: list
+    edges: list = field(default_factory=list)
+
+    @classmethod
+    def for_grid(cls, grid) -> "MapperGraph":
+        layers = [LayerNodes.empty(i, grid.layer_bottom(i)) for i in range(grid.n_layers)]
+        return cls(layers, [np.zeros((0, 2), np.int64) for _ in range(grid.n_layers)])
+
+    def set_layer(self, i: int, nodes: LayerNodes) -> None:
+        self.layers[i] = nodes
+
+    def set_edges(self, i: int, pairs: np.ndarray) -> None:
+        """The edges between layer i - 1 and layer i, shape (m, 2): (component below, component in i)."""
+        self.edges[i] = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+    def copy(self) -> "MapperGraph":
+        """A copy whose layers and edges can be replaced without touching this one (the columns are shared)."""
+        return MapperGraph(list(self.layers), list(self.edges))
+
+    def number_of_nodes(self) -> int:
+        return sum(nodes.n for nodes in self.layers)
+
+    def number_of_edges(self) -> int:
+        return sum(len(e) for e in self.edges)
+
+    def islands(self) -> list[np.ndarray]:
+        """Per layer, (n,) bool: a node above layer 0 with no edge to the layer below. O(nodes + edges)."""
+        out = []
+        for i, nodes in enumerate(self.layers):
+            island = np.full(nodes.n, i > 0)
+            if i > 0:
+                island[self.edges[i][:, 1]] = False
+            out.append(island)
+        return out
+
+    def bodies(self) -> int:
+        """Connected components of the graph. O(nodes + edges)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        n = self.number_of_nodes()
+        if n == 0:
+            return 0
+        counts = np.array([nodes.n for nodes in self.layers], dtype=np.int64)
+        base = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (layers,) global id of (i, 0)
+        pairs = [e + [base[i - 1], base[i]] for i, e in enumerate(self.edges) if i > 0 and len(e)]
+        edges = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+        adj = coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+        return int(connected_components(adj, directed=False)[0])
+
+    def summary(self, reuse: GraphSummary | None = None, changed: set[int] | None = None) -> GraphSummary:
+        """Bodies, cycles, holes and islands, and every layer's components (what summarise_graph gives).
+
+        reuse, changed: a summary of a graph equal to this one except in the `changed` layers;
+        its LayerInfo entries are taken as they are for the other layers (no re-validation).
+        O(nodes + edges).
+        """
+        n_nodes, n_edges = self.number_of_nodes(), self.number_of_edges()
+        bodies = self.bodies()
+        islands = []
+        layers = []
+        for i, (nodes, island) in enumerate(zip(self.layers, self.islands())):
+            ks = np.flatnonzero(island)
+            if len(ks):
+                xy = nodes.centroid_mm[ks]
+                islands += [{"layer": i, "component": k, "z_mm": nodes.z_mm, "x_mm": x, "y_mm": y}
+                            for k, x, y in zip(ks.tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())]
+            if reuse is not None and i not in changed:
+                layers.append(reuse.layers[i])
+                continue
+            columns = (nodes.cells.tolist(), nodes.bbox_mm.tolist(), nodes.holes.tolist())
+            if nodes.hole_sizes is None:  # the default left out: a third less to validate
+                components = [{"id": k, "cells": c, "bbox_mm": bb, "holes": h}
+                              for k, (c, bb, h) in enumerate(zip(*columns))]
+            else:
+                components = [{"id": k, "cells": c, "bbox_mm": bb, "holes": h, "hole_sizes": hs}
+                              for k, (c, bb, h, hs) in enumerate(zip(*columns, nodes.hole_sizes))]
+            layers.append({"index": i, "z_mm": nodes.z_mm, "components": components})
+        # One validation of the whole nested dict runs in pydantic's core, several times faster
+        # than building ~10^5 ComponentInfo objects one by one.
+        return GraphSummary.model_validate({
+            "nodes": n_nodes, "edges": n_edges, "bodies": bodies, "cycles": n_edges - n_nodes + bodies,
+            "holes": int(sum(int(nodes.holes.sum()) for nodes in self.layers)), "islands": len(islands),
+            "island_nodes": islands, "max_components_per_layer": max((nodes.n for nodes in self.layers), default=0),
+            "layers": layers,
+        })
+
+    def to_networkx(self) -> nx.Graph:
+        """The same graph as networkx: nodes (layer, k) with the attrs of LayerNodes.attributes, islands marked.
+
+        O(nodes + edges), with a Python dict per node: for the reports, not the analysis.
+        """
+        graph = nx.Graph()
+        for nodes, island in zip(self.layers, self.islands()):
+            graph.add_nodes_from(nodes.attributes(island))
+        for i, e in enumerate(self.edges):
+            if i > 0 and len(e):
+                graph.add_edges_from(zip(zip(repeat(i - 1), e[:, 0].tolist()), zip(repeat(i), e[:, 1].tolist())))
+        return graph
+
+
 def summarise_graph(graph: nx.Graph, grid, reuse: GraphSummary | None = None,
                     changed: set[int] | None = None) -> GraphSummary:
-    """Bodies, cycles, holes and islands of a layer-component graph; marks island nodes.
+    """Bodies, cycles, holes and islands of a layer-component graph held as networkx; marks island nodes.
+
+    The reference for `MapperGraph.summary`, which computes the same on columns (the tests
+    hold them equal); for graphs made or edited as networkx.
 
     Parameters
     ----------

@@ -16,8 +16,10 @@ are located by a last pass over the layers whose inside air reaches the outside.
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from itertools import repeat
+from functools import cached_property
 from typing import Callable, Literal
 
 import networkx as nx
@@ -30,7 +32,7 @@ from gatekeeper.topology.empty_space import (AirLayer, AirRegions, AirStack, Air
 from gatekeeper.topology.homology import (EIGHT, cells_to_image, euler_holes, euler_holes_cells, fill_components,
                                           hole_regions, label_cells, label_components)
 from gatekeeper.topology.layers import LayerGrid, LayerRaster, rasterise_layer, slab_points
-from gatekeeper.topology.mapper import CellLabels, band_edges, component_attributes, summarise_graph
+from gatekeeper.topology.mapper import CellLabels, MapperGraph, band_edges, component_attributes
 
 __all__ = ["LayerGrid", "LayerView", "TopologyResult", "run_topology"]
 
@@ -88,10 +90,12 @@ class TopologyResult:
     Attributes
     ----------
     grid : LayerGrid
+    filled_table, solid_table : MapperGraph
+        The shell view (filled cells) and the printed-solid view, as columns per layer.
     filled_graph, solid_graph : networkx.Graph
-        Nodes (layer, component) with attrs layer, component, z_mm, cells, bbox_mm
-        [xmin, ymin, xmax, ymax], centroid_mm [x, y], holes, hole_sizes (list of HoleInfo or
-        None), island (bool). The shell view (filled cells) and the printed-solid view.
+        The same graphs as networkx, built on first use (for the reports): nodes (layer,
+        component) with attrs layer, component, z_mm, cells, bbox_mm [xmin, ymin, xmax, ymax],
+        centroid_mm [x, y], holes, hole_sizes (list of HoleInfo or None), island (bool).
     empty_graph : networkx.Graph
         Nodes (layer, k) per local air region with attrs layer, z_mm, cells, region (global air
         region, 0 = outside), outside, inside_model, centroid_mm.
@@ -102,8 +106,8 @@ class TopologyResult:
     """
 
     grid: LayerGrid
-    filled_graph: nx.Graph
-    solid_graph: nx.Graph
+    filled_table: MapperGraph
+    solid_table: MapperGraph
     empty_graph: nx.Graph
     filled: GraphSummary
     solid: GraphSummary
@@ -112,6 +116,14 @@ class TopologyResult:
     _source: object = field(default=None, repr=False)
     _inside: InsideMask | None = field(default=None, repr=False)
     _air: AirRegions | None = field(default=None, repr=False)
+
+    @cached_property
+    def filled_graph(self) -> nx.Graph:
+        return self.filled_table.to_networkx()
+
+    @cached_property
+    def solid_graph(self) -> nx.Graph:
+        return self.solid_table.to_networkx()
 
     def layer_view(self, i: int) -> LayerView:
         """Recompute layer i's rasters from the source, over the whole (ny, nx) grid.
@@ -282,17 +294,17 @@ def _hole_infos(labels: np.ndarray, n: int, origin: tuple[int, int], grid: Layer
     return per_comp
 
 
-def _add_layer_nodes(graph: nx.Graph, comp: CellLabels, holes, grid, i, persistence, with_bars,
+def _add_layer_nodes(graph: MapperGraph, comp: CellLabels, holes, grid, i, persistence, with_bars,
                      dense: np.ndarray | None = None, shape=None, extra=None) -> None:
     sizes = None
     if persistence:
         if dense is None:
             dense = cells_to_image(comp.cells, comp.labels, shape)
         sizes = _hole_infos(dense, comp.n, (comp.row0, comp.col0), grid, with_bars)
-    graph.add_nodes_from(component_attributes(comp, grid, i, holes, sizes, extra))
+    graph.set_layer(i, component_attributes(comp, grid, i, holes, sizes, extra))
 
 
-def _solid_layer(cur: _Layer, stats: AirStats, fill: np.ndarray | None, graph: nx.Graph, grid: LayerGrid, i: int,
+def _solid_layer(cur: _Layer, stats: AirStats, fill: np.ndarray | None, graph: MapperGraph, grid: LayerGrid, i: int,
                  persistence: bool) -> CellLabels:
     """Add layer i's printed-solid nodes to `graph`; returns its components for the edges.
 
@@ -332,10 +344,8 @@ def _solid_layer(cur: _Layer, stats: AirStats, fill: np.ndarray | None, graph: n
     return solid
 
 
-def _add_band_edges(graph: nx.Graph, prev_band, nx_cells, lower: CellLabels, upper: CellLabels, i) -> None:
-    pairs = band_edges(prev_band, nx_cells, lower, upper)
-    lower, upper = pairs[:, 0].tolist(), pairs[:, 1].tolist()
-    graph.add_edges_from(zip(zip(repeat(i - 1), lower), zip(repeat(i), upper)))
+def _add_band_edges(graph: MapperGraph, prev_band, nx_cells, lower: CellLabels, upper: CellLabels, i) -> None:
+    graph.set_edges(i, band_edges(prev_band, nx_cells, lower, upper))
 
 
 class _ThickWalls:
@@ -428,9 +438,34 @@ def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
     """
     if homology not in ("euler", "ripser"):
         raise ValueError(f"homology must be 'euler' or 'ripser', not {homology!r}")
+    with _cyclic_gc_paused():
+        return _run_topology(source, grid, inside, homology, persistence, progress)
+
+
+@contextmanager
+def _cyclic_gc_paused():
+    """Pause Python's cyclic garbage collector for the block (restored after, whatever happens).
+
+    A fine job builds 10^5 small lists and dicts (node columns as lists, the summary's nested
+    dicts, pydantic's models): each allocation burst triggers a collection that walks every
+    tracked object of the process: the dragon's vertices at 0.2 / 0.4 mm (41,875 nodes) took
+    0.48 s to summarise with the collector running and 0.13 s without. Nothing made here forms
+    a reference cycle, so reference counting frees it all the same; the collector resumes after.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _run_topology(source, grid: LayerGrid, inside: InsideMask | None, homology: str, persistence: bool,
+                  progress: Callable[[int, int], None] | None) -> TopologyResult:
     mesh = inside is not None
-    filled_graph = nx.Graph()
-    solid_graph = nx.Graph()
+    filled_graph = MapperGraph.for_grid(grid)
+    solid_graph = MapperGraph.for_grid(grid)
     # Openings are located only when the print is judged leaky, in a later pass over the layers
     # that hold leaking inside air: a sealed print never pays for it.
     stack = AirStack(grid, inside_is_model=mesh)
@@ -459,15 +494,15 @@ def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
             progress(i + 1, grid.n_layers)
     air = stack.finish()
 
-    filled = summarise_graph(filled_graph, grid)
+    filled = filled_graph.summary()
     if mesh:
-        solid = summarise_graph(solid_graph, grid)
+        solid = solid_graph.summary()
     else:
         changed = [i for i in range(grid.n_layers) if layer_air[i] > 1
                    and np.any(air.layer_regions(i, layer_air[i])[2:] > 0)]
         if changed:
             solid_graph = _solid_pass(source, grid, air, filled_graph, persistence, changed)
-            solid = summarise_graph(solid_graph, grid, reuse=filled, changed=set(changed))
+            solid = solid_graph.summary(reuse=filled, changed=set(changed))
         else:  # no enclosed air anywhere: the printed solid is the shell
             solid_graph = filled_graph.copy()
             solid = filled.model_copy()
@@ -492,7 +527,7 @@ def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
         inside_method="mesh" if mesh else "point-cloud", watertight=watertight, leaks=leaks,
         nodes=air.graph.number_of_nodes(), edges=air.graph.number_of_edges(),
     )
-    return TopologyResult(grid=grid, filled_graph=filled_graph, solid_graph=solid_graph, empty_graph=air.graph,
+    return TopologyResult(grid=grid, filled_table=filled_graph, solid_table=solid_graph, empty_graph=air.graph,
                           filled=filled, solid=solid, empty=empty, thick_walls=thick.found,
                           _source=source, _inside=inside, _air=air)
 
@@ -526,8 +561,8 @@ def _openings(source, grid: LayerGrid, inside: InsideMask | None, air: AirRegion
     return rank_openings(clusters, grid)
 
 
-def _solid_pass(source, grid: LayerGrid, air: AirRegions, filled_graph: nx.Graph, persistence: bool,
-                changed: list[int]) -> nx.Graph:
+def _solid_pass(source, grid: LayerGrid, air: AirRegions, filled_graph: MapperGraph, persistence: bool,
+                changed: list[int]) -> MapperGraph:
     """Second pass for a bare cloud: the solid is filled | enclosed air, now that regions are known.
 
     Only the `changed` layers (those holding enclosed air) differ from the shell: their nodes are
@@ -543,14 +578,13 @@ def _solid_pass(source, grid: LayerGrid, air: AirRegions, filled_graph: nx.Graph
         comp = cur.comp
         if i in changed_set:
             regions = air.layer_regions(i, cur.air.n)
-            graph.remove_nodes_from([(i, k) for k in range(cur.n)])
             fill = regions > 0
             fill[:2] = False  # filled cells and the margin's air never fill in
             comp = _solid_layer(cur, air_stats(cur.air), fill, graph, grid, i, persistence)
         # else: the first pass's labelling, so the same node names
         state[i] = (comp, cur.raster.band_up)
         below = state.get(i - 1)
-        # Replacing a layer's nodes dropped its edges to both neighbours; put them back.
+        # A replaced layer's labels changed: its edges to both neighbours are read again.
         if below is not None and (i in changed_set or i - 1 in changed_set):
             _add_band_edges(graph, below[1], grid.nx, below[0], comp, i)
     return graph
