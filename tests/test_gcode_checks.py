@@ -343,3 +343,19 @@ def test_same_printer_model_ignores_case_quotes_spaces_and_the_input_shaper_suff
     assert same_printer_model('"MK4"', "mk4is") and same_printer_model("MK3S ", "mk3s")
     assert same_printer_model("MINI IS", "MINI")
     assert not same_printer_model("MK4", "MK3S") and not same_printer_model("IS", "")
+
+
+@pytest.mark.parametrize("printer_nozzle, same", [(0.4, True), (0.41, True), (0.42, False), (0.6, False)])
+def test_the_daemon_and_the_checks_agree_on_the_nozzle(tmp_path, printer_nozzle, same):
+    """The worker's check against the printer's own answer (M862.1) and check_gcode's rule use
+    one tolerance: a job is never released by one and held by the other for the same nozzle."""
+    from gatekeeper.daemon.worker import _printer_mismatch
+    from gatekeeper.gcode.parse import read_settings
+    from gatekeeper.printer.query import PrinterInfo
+
+    path = _job(tmp_path, "n", nozzle_mm=0.4)
+    info = {"nozzle_diameter_mm": printer_nozzle}
+    rule = _by_name(check_gcode(path, profile=MK4, printer_info=PrinterInfo.model_validate(info)))["gcode.nozzle"]
+    worker = [kind for kind, _ in _printer_mismatch(read_settings(path), MK4, info)]
+    assert rule.passed is same
+    assert ("nozzle" not in worker) is same

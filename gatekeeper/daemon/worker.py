@@ -190,7 +190,7 @@ def _printer_mismatch(settings: dict, profile, printer_info: dict | None) -> lis
     (PrinterInfo from M862.3 / M862.1) is preferred to the profile. Prusa's input-shaper
     variants run each other's G-code (MK4 / MK4IS), so a trailing "IS" is ignored.
     """
-    from gatekeeper.gcode.checks import same_printer_model
+    from gatekeeper.gcode.checks import same_nozzle, same_printer_model
 
     problems = []
     info = printer_info or {}
@@ -202,7 +202,7 @@ def _printer_mismatch(settings: dict, profile, printer_info: dict | None) -> lis
                          f"the G-code was sliced for printer model {sliced_for}, {origin} {expected_model}"))
     nozzle = settings.get("nozzle_diameter_mm")
     expected_nozzle = info.get("nozzle_diameter_mm") or getattr(profile, "nozzle_diameter_mm", None)
-    if nozzle and expected_nozzle and abs(float(nozzle) - float(expected_nozzle)) > 1e-3:
+    if nozzle and expected_nozzle and not same_nozzle(nozzle, expected_nozzle):  # the tolerance check_gcode uses
         origin = "the printer reports" if info.get("nozzle_diameter_mm") else f"profile {profile.name} has"
         problems.append(("nozzle", f"the G-code was sliced for a {float(nozzle):g} mm nozzle, {origin} "
                                    f"{float(expected_nozzle):g} mm"))

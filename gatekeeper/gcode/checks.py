@@ -23,7 +23,7 @@ import numpy as np
 from gatekeeper.results import RuleResult
 
 __all__ = ["check_gcode", "GcodeChecker", "FORBIDDEN_COMMANDS", "DEFAULT_PURGE_ALLOWANCE_MM", "hold_reasons",
-           "same_printer_model"]
+           "same_nozzle", "same_printer_model"]
 
 # What each refused command does (the sentence tells the operator why it was refused).
 FORBIDDEN_COMMANDS = {
@@ -42,6 +42,9 @@ FORBIDDEN_COMMANDS = {
 }
 DEFAULT_PURGE_ALLOWANCE_MM = 10.0  # Prusa's purge line runs a few mm in front of the bed (y < 0)
 Z_FLOOR_MM = -0.05  # below the bed: a crash, whatever the allowance; a hair of float noise is fine
+# Nozzles come in 0.05 mm steps at the least (0.25, 0.3, 0.4, 0.6...); slicers and firmware print
+# them with two decimals. Within 0.011 mm is the same nozzle, whatever rounding each side did.
+SAME_NOZZLE_MM = 0.011
 _END_CODES = {"M84", "M18", "M0", "M1", "M2"}  # motors off / program end
 
 
@@ -210,7 +213,7 @@ class GcodeChecker:
                               expected="any" if have is None else f"{have:g} mm", passed=True,
                               sentence="nozzle not checked: " + ("the printer's nozzle is unknown" if have is None
                                                                  else "the G-code does not say"))
-        ok = abs(said - have) <= 0.011
+        ok = same_nozzle(said, have)
         return RuleResult(name="gcode.nozzle", severity="hold", measured=said, expected=f"{have:g} mm", passed=ok,
                           sentence=(f"sliced for a {said:g} mm nozzle, as fitted" if ok else
                                     f"sliced for a {said:g} mm nozzle ({origin}), but the printer has {have:g} mm"))
@@ -251,6 +254,15 @@ class GcodeChecker:
                                        f"move at line {self.last_move_line}")
         return RuleResult(name="gcode.complete", severity="hold", measured="complete", expected=expected, passed=True,
                           sentence="the file is complete (end sequence present)")
+
+
+def same_nozzle(a_mm: float, b_mm: float) -> bool:
+    """Two nozzle diameters (mm) name the same nozzle: within SAME_NOZZLE_MM of each other.
+
+    >>> same_nozzle(0.4, 0.40), same_nozzle(0.4, 0.41), same_nozzle(0.4, 0.6)
+    (True, True, False)
+    """
+    return abs(float(a_mm) - float(b_mm)) <= SAME_NOZZLE_MM
 
 
 def same_printer_model(a: str, b: str) -> bool:
