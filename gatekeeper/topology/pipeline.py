@@ -40,7 +40,11 @@ InsideMask = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 # Sparse kernels (work per filled cell) win while the filled cells are under 1/_SPARSE_SHARE of
 # the crop; above that, scipy.ndimage's dense passes (work per crop cell, in C) are cheaper.
+# The sparse labelling also has a fixed cost (a sparse matrix and its connected components,
+# ~0.4 ms) that a small crop never earns back: on the dragon's vertices at 0.2 / 0.4 mm (crops
+# of ~26k cells, ~650 filled) ndimage.label took 0.04 s for the 500 layers, the sparse one 0.22 s.
 _SPARSE_SHARE = 32
+_SPARSE_MIN_CROP = 1 << 17
 
 
 @dataclass
@@ -217,8 +221,8 @@ def _compute_layer(source, grid: LayerGrid, i: int, inside: InsideMask | None, h
     # A layer of a shell fills a few per cent of its crop: components and Euler numbers are
     # computed on the filled cells alone; only the air needs a pass over the crop.
     cells = np.flatnonzero(raster.filled)
-    if len(cells) * _SPARSE_SHARE > raster.filled.size:
-        # Well filled (a solid part, a coarse grid): the dense C labelling is cheaper.
+    if len(cells) * _SPARSE_SHARE > raster.filled.size or raster.filled.size < _SPARSE_MIN_CROP:
+        # Well filled (a solid part, a coarse grid) or small: the dense C labelling is cheaper.
         dense, n = label_components(raster.filled)
         labels = dense.ravel()[cells].astype(np.int64) - 1
     else:
