@@ -177,10 +177,11 @@ def _cells(raster, grid):
     return np.sort((r + raster.row0) * grid.nx + (c + raster.col0)), np.sort(raster.band_up)
 
 
-def _assert_same_as_from_scratch(v, f, r, dz, o):
+def _assert_same_as_from_scratch(v, f, r, dz, o, layered=False):
     v = v - v.min(axis=0)
-    new = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2)
-    old = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2, reuse_previous_slab=False)
+    layers = (0.0, dz, o) if layered else None
+    new = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2, layers=layers)
+    old = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2, reuse_previous_slab=False, layers=layers)
     grid = LayerGrid.covering(new.bounds_mm, r, dz, o)
     reused = 0
     for i in range(grid.n_layers):  # the analysis' order: ascending, overlapping slabs
@@ -230,3 +231,269 @@ def test_dragon_coarse_same_cells(dragon_path):
 
     model = load_model(dragon_path, up="y", scale_to_height_mm=100)
     _assert_same_as_from_scratch(model.vertices, model.faces, 1.0, 2.0, 1.0)
+
+
+# --- With the layer grid (layers=): guarantees checked by brute force ----------------------
+# MeshSource(..., layers=(z0, dz, o)) drops the z spacing: every band and slab of the grid
+# holds a sample of every triangle reaching it (2), and every point of a triangle in a slab
+# has a sample of that slab within xy_step in xy (3). Both are checked per triangle (a source
+# of that one triangle: the mesh source is exactly their union, checked below), at the
+# slabs' and bands' faces included, on shapes that break naive samplers.
+
+from gatekeeper.models.containment import MeshContainment  # noqa: E402
+from gatekeeper.topology.pipeline import run_topology  # noqa: E402
+
+_GRIDS = [(0.4, 0.2, 0.1), (1.0, 3.3, 0.5), (0.4, 0.3, 0.05), (0.05, 0.05, 0.025)]
+
+
+def _cross_section(tri, z):
+    """(2, 3) the ends of the triangle's cut at height z, or None."""
+    ends = [tri[a] + (z - tri[a, 2]) / (tri[b, 2] - tri[a, 2]) * (tri[b] - tri[a])
+            for a, b in ((0, 1), (1, 2), (2, 0)) if tri[a, 2] != tri[b, 2] and min(tri[a, 2], tri[b, 2]) <= z <= max(tri[a, 2], tri[b, 2])]
+    return np.array(ends[:2]) if len(ends) >= 2 else None
+
+
+def _probes(tri, rng, n=1500):
+    """Random points of the triangle, of its edges, and its corners, shape (k, 3)."""
+    t = rng.uniform(0, 1, (n // 3, 1))
+    edges = [tri[a] + t * (tri[(a + 1) % 3] - tri[a]) for a in range(3)]
+    return np.concatenate([rng.dirichlet([1, 1, 1], n) @ tri, *edges, tri])
+
+
+def _check_layered_triangle(tri, r, dz, o, rng, z0=0.0):
+    """Assert guarantees 2 and 3 for one triangle; returns the worst xy gap / xy_step over its slabs."""
+    s = r / 2
+    src = MeshSource(tri, np.array([[0, 1, 2]]), xy_step_mm=s, z_step_mm=o / 2, layers=(z0, dz, o))
+    zmin, zmax = tri[:, 2].min(), tri[:, 2].max()
+    probes, worst = _probes(tri, rng), 0.0
+    for b in range(int(np.floor((zmin - z0) / dz)) - 1, int(np.ceil((zmax - z0) / dz)) + 2):
+        band = (z0 + b * dz - 0.5 * o, z0 + b * dz + 0.5 * o)  # LayerGrid's arithmetic, to the bit
+        slab = (z0 + b * dz - 0.5 * o, z0 + (b + 1) * dz + 0.5 * o)
+        for lo, hi in (band, slab):
+            pts = src.points_in(lo, hi)
+            assert np.all((pts[:, 2] >= lo) & (pts[:, 2] < hi))
+            reaches = zmax >= lo and zmin < hi
+            assert (len(pts) > 0) == reaches, (tri.tolist(), lo, hi)  # guarantee 2 (and nothing made up)
+        lo, hi = slab
+        if not (zmax >= lo and zmin < hi):
+            continue
+        # The cuts at the slab's floor and just under its ceiling: where rounding and one-sided
+        # neighbours would show.
+        cuts = [c for z in (lo, np.nextafter(hi, -np.inf)) if (c := _cross_section(tri, z)) is not None]
+        along = [c[0] + rng.uniform(0, 1, (200, 1)) * (c[1] - c[0]) for c in cuts]
+        p = np.concatenate([probes, *along])
+        p = p[(p[:, 2] >= lo) & (p[:, 2] < hi)]
+        if len(p):
+            gap, _ = cKDTree(src.points_in(lo, hi)[:, :2]).query(p[:, :2])
+            worst = max(worst, gap.max() / s)
+    assert worst <= 1 + 1e-9, (tri.tolist(), worst)  # guarantee 3
+    return worst
+
+
+def _level_sliver(rng):
+    """A steep plane's long, thin triangle lying almost along its level lines (the case that
+    needs edge points: its lines' ends are far apart along the long edges)."""
+    c = rng.uniform(0, 10, 3)
+    d = rng.normal(size=2)
+    d /= np.linalg.norm(d)
+    n = np.array([-d[1], d[0]])
+    g = rng.uniform(0.3, 5)  # |grad z|
+    width, length = rng.uniform(0.05, 0.5), rng.uniform(1, 8)
+    return np.array([[*c[:2], c[2]], [*(c[:2] + length * d + 0.3 * width * n), c[2] + 0.3 * width * g],
+                     [*(c[:2] + width * n), c[2] + width * g]])
+
+
+def _shallow_sliver(rng):
+    """A nearly flat, long triangle with a wide angle (the grid's worst cells)."""
+    a = rng.uniform(0, 10, 3)
+    d = np.array([*rng.normal(size=2), 0.0])
+    b = a + d / np.linalg.norm(d) * rng.uniform(1, 5) + [0, 0, rng.uniform(-0.1, 0.1)]
+    e = np.array([*rng.normal(size=2), 0.0])
+    return np.array([a, b, (a + b) / 2 + e / np.linalg.norm(e) * rng.uniform(0.01, 0.4) + [0, 0, rng.uniform(-0.1, 0.1)]])
+
+
+def _shape(kind, rng):
+    tri = rng.uniform(0, 10, (3, 3))
+    if kind == "sliver":
+        tri[1], tri[2] = tri[0] + [0.03, 0.02, 6.0], tri[0] + [5.0, 0.01, 2.0]
+    elif kind == "flat":
+        tri[:, 2] = 5.0 + rng.uniform(0, 0.05, 3)
+    elif kind == "vertical":
+        tri[:, 0] = tri[0, 0]
+    elif kind == "wall":  # axis-aligned quad half, horizontal edge included
+        x, y, z = tri[0]
+        tri = np.array([[x, y, z], [x + rng.uniform(0.1, 5), y, z], [x, y, z + rng.uniform(0.1, 5)]])
+    elif kind == "tiny":
+        tri = tri[0] + rng.uniform(0, 0.3, (3, 3))
+    elif kind == "level_sliver":
+        tri = _level_sliver(rng)
+    elif kind == "shallow_sliver":
+        tri = _shallow_sliver(rng)
+    return tri
+
+
+@pytest.mark.parametrize("kind", ["any", "sliver", "flat", "vertical", "wall", "tiny", "level_sliver", "shallow_sliver"])
+def test_layered_triangles_hold_every_band_and_cover_every_slab(kind):
+    rng = np.random.default_rng(sum(map(ord, kind)))
+    for r, dz, o in _GRIDS[:3]:
+        for _ in range(25):
+            _check_layered_triangle(_shape(kind, rng), r, dz, o, rng)
+
+
+def test_layered_triangles_at_resin_steps_and_an_offset_origin():
+    rng = np.random.default_rng(11)
+    r, dz, o = _GRIDS[3]
+    for kind in ["any", "vertical", "tiny", "level_sliver", "shallow_sliver"]:
+        for _ in range(4):
+            tri = _shape(kind, rng) * 0.1 + 0.05  # 1 mm models: triangles of tens of cells
+            _check_layered_triangle(tri, r, dz, o, rng, z0=0.0123)
+
+
+def _sphere():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=6.0)
+    return m.vertices + [7, 7, 6], m.faces
+
+
+def _torus():
+    import trimesh
+
+    m = trimesh.creation.torus(major_radius=8.0, minor_radius=2.5, major_sections=48, minor_sections=24)
+    return m.vertices + [11, 11, 2.5], m.faces
+
+
+def _bored_box():
+    """A 20 x 20 x 8 mm box with a 6 mm bore through it (an annulus of square-ish outline)."""
+    import trimesh
+
+    m = trimesh.creation.annulus(r_min=3.0, r_max=10.0, height=8.0, sections=40)
+    return m.vertices + [10, 10, 4], m.faces
+
+
+def _tilted_torus():
+    import trimesh
+
+    m = trimesh.creation.torus(major_radius=6.0, minor_radius=1.2, major_sections=40, minor_sections=16)
+    rot = trimesh.transformations.rotation_matrix(0.6, [1, 0.3, 0])[:3, :3]
+    v = m.vertices @ rot.T
+    return v - v.min(axis=0), m.faces
+
+
+@pytest.mark.parametrize("make", [_sphere, _torus])
+def test_layered_mesh_triangles_hold_every_band_and_cover_every_slab(make):
+    v, f = make()
+    rng = np.random.default_rng(5)
+    for r, dz, o in _GRIDS[:3]:
+        for face in rng.choice(len(f), 40, replace=False):
+            _check_layered_triangle(v[f[face]], r, dz, o, rng)
+
+
+def _single_triangle_union(v, f, s, o, layers, lo, hi):
+    """The points of [lo, hi) as the union of one-triangle sources: vertices once, then each
+    triangle's samples less its own corners."""
+    parts = [v[(v[:, 2] >= lo) & (v[:, 2] < hi)]]
+    for face in f:
+        pts = MeshSource(v[face], np.array([[0, 1, 2]]), s, o / 2, layers=layers).points_in(lo, hi)
+        corners = _multiset(v[face][(v[face][:, 2] >= lo) & (v[face][:, 2] < hi)])
+        own = _multiset(pts)
+        keep = np.ones(len(own), dtype=bool)
+        for c in corners:  # drop one copy of each corner
+            keep[np.flatnonzero((own == c) & keep)[0]] = False
+        parts.append(np.array(own[keep].tolist()).reshape(-1, 3))
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("make", [_walls, _slivers, _tiny])
+def test_layered_mesh_source_is_the_union_of_its_triangles(make):
+    v, f = make(np.random.default_rng(2))
+    v = v - v.min(axis=0)
+    r, dz, o = 0.4, 0.2, 0.1
+    layers = (0.0, dz, o)
+    src = MeshSource(v, f, r / 2, o / 2, layers=layers)
+    for lo, hi in [(0.15, 0.45), (1.95, 2.25), (-1.0, 30.0)]:
+        np.testing.assert_array_equal(_multiset(src.points_in(lo, hi)),
+                                      _multiset(_single_triangle_union(v, f, r / 2, o, layers, lo, hi)))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_layered_slabs_partition_the_samples(seed):
+    v, f = _random_mesh(seed)
+    src = MeshSource(v, f, xy_step_mm=0.5, z_step_mm=0.15, layers=(0.0, 0.5, 0.3), reuse_previous_slab=False)
+    everything = src.points_in(-1.0, 11.0)
+    rng = np.random.default_rng(seed)
+    grid_faces = np.concatenate([np.arange(-1, 23) * 0.5 - 0.15, np.arange(-1, 23) * 0.5 + 0.15])
+    edges = np.sort(np.concatenate([[-1.0, 11.0], rng.uniform(-1, 11, 40), grid_faces, np.arange(0, 11, 0.5)]))
+    parts = [src.points_in(lo, hi) for lo, hi in zip(edges[:-1], edges[1:])]
+    np.testing.assert_array_equal(_multiset(np.concatenate(parts)), _multiset(everything))
+    assert np.all(cKDTree(everything).query(v)[0] < 1e-9)  # every vertex is among the points
+
+
+@pytest.mark.parametrize("make", [_slivers, _walls, _near_horizontal, _tiny, _soup, _tilted_torus])
+@pytest.mark.parametrize("r, dz, o", [(0.4, 0.2, 0.1), (1.0, 0.3, 0.15)])
+def test_layered_reuse_yields_the_same_points_and_cells(make, r, dz, o):
+    v, f = make(np.random.default_rng(hash(make.__name__) % 2**32)) if make is not _tilted_torus else make()
+    grid, reused = _assert_same_as_from_scratch(v, f, r, dz, o, layered=True)
+    assert reused > 0
+
+
+def _verdicts(result):
+    return (result.filled.bodies, result.filled.cycles, result.filled.holes, result.filled.islands,
+            result.solid.bodies, result.solid.cycles, result.solid.holes, result.empty.watertight,
+            result.empty.enclosed_regions)
+
+
+_CLOSED = [(make, *res) for make in (_torus, _bored_box, _sphere, _tilted_torus)
+           for res in ((0.4, 0.2, 0.1), (1.0, 1.0, 0.5), (0.25, 0.3, 0.1))
+           # Left out: the 1.2 mm thick tilted torus at 1 mm cells. There both sources miss
+           # about 7 % of the cells the surface crosses (samples r / 2 apart cannot catch a
+           # surface clipping a cell's corner), at different places: 8 filled holes without
+           # layers, 10 with, 4 from a source 20x denser; see the test after this one.
+           if not (make is _tilted_torus and res == (1.0, 1.0, 0.5))]
+
+
+@pytest.mark.parametrize("make, r, dz, o", _CLOSED)
+def test_layered_analysis_of_closed_meshes_is_unchanged(make, r, dz, o):
+    """Same bodies, cycles, holes, islands, enclosed air and watertight verdict with and without
+    layers (an observation on these meshes: sampling r / 2 apart guarantees no cell set)."""
+    v, f = make()
+    inside = MeshContainment(v, f).inside_mask
+    results = []
+    for layered in (False, True):
+        grid = LayerGrid.covering(np.array([v.min(axis=0), v.max(axis=0)]), r, dz, o)
+        layers = (grid.z0, grid.layer_height_mm, grid.overlap_mm) if layered else None
+        src = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2, layers=layers)
+        results.append(run_topology(src, grid, inside=inside))
+    plain, layered = results
+    assert _verdicts(layered) == _verdicts(plain)
+    assert layered.empty.watertight is True  # closed meshes: a leak would be a gap in the samples
+
+
+def test_layered_and_plain_miss_about_as_many_crossed_cells():
+    """Where the analyses differ (the case left out above): neither source is the truth. Both
+    miss cells the surface crosses, about as many, and both see one watertight body."""
+    v, f = _tilted_torus()
+    r, dz, o = 1.0, 1.0, 0.5
+    grid = LayerGrid.covering(np.array([v.min(axis=0), v.max(axis=0)]), r, dz, o)
+
+    def cells(src):
+        return [set(_cells(rasterise_layer(src.points_in(*grid.slab(i)), grid, i), grid)[0].tolist())
+                for i in range(grid.n_layers)]
+
+    truth = cells(MeshSource(v, f, r / 40, o / 40))  # 20x denser: essentially every crossed cell
+    missed = []
+    for layers in (None, (grid.z0, dz, o)):
+        got = cells(MeshSource(v, f, r / 2, o / 2, layers=layers))
+        assert all(g <= t for g, t in zip(got, truth))  # samples are on the surface: no cell made up
+        missed.append(sum(len(t - g) for g, t in zip(got, truth)))
+    total = sum(map(len, truth))
+    assert 0 < missed[0] < 0.1 * total and abs(missed[1] - missed[0]) <= 0.02 * total, (missed, total)
+
+
+def test_bad_layers_are_refused():
+    v, f = _random_mesh(1)
+    for layers in [(0.0, 0.2, 0.2), (0.0, 0.2, 0.0), (float("nan"), 0.2, 0.1), (0.0, -0.2, 0.1)]:
+        with pytest.raises(ValueError):
+            MeshSource(v, f, xy_step_mm=0.2, z_step_mm=0.05, layers=layers)
+    with pytest.raises(ValueError):  # the grid's band guarantee needs z_step <= o / 2
+        MeshSource(v, f, xy_step_mm=0.2, z_step_mm=0.06, layers=(0.0, 0.2, 0.1))

@@ -7,6 +7,11 @@ sampled so that neighbouring samples are at most xy_step apart in xy and z_step 
 steep triangles on level lines z = k * z_step, the others on a barycentric grid. Only the
 lines and grid rows inside the slab are made, so a resin-resolution job never holds the
 whole densified model.
+
+Given the layer grid (`layers=`), the z spacing is no longer needed: the rasteriser only uses
+each sample's xy cell and whether it lies in an overlap band, so steep triangles are sampled on
+the layer boundaries (the middle of each band) plus just enough lines between them, small
+triangles by one point per boundary, and most of the dragon's 8.7 M level samples go.
 """
 
 from __future__ import annotations
@@ -92,9 +97,17 @@ class MeshSource:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, xy_step_mm: float, z_step_mm: float, *,
-                 reuse_previous_slab: bool = True):
+                 reuse_previous_slab: bool = True, layers: tuple[float, float, float] | None = None):
         if not (xy_step_mm > 0 and z_step_mm > 0 and math.isfinite(xy_step_mm) and math.isfinite(z_step_mm)):
             raise ValueError(f"sample steps must be positive, got xy {xy_step_mm}, z {z_step_mm}")
+        self._layers = None
+        if layers is not None:
+            z0, dz, o = (float(x) for x in layers)
+            if not (math.isfinite(z0) and math.isfinite(dz) and 0 < o < dz):
+                raise ValueError(f"layers must be (z0, layer height, overlap) with 0 < overlap < layer height, got {layers}")
+            if z_step_mm > 0.5 * o * (1 + 1e-12):  # the grid-sampled triangles' band guarantee needs it
+                raise ValueError(f"with layers, z_step_mm ({z_step_mm}) must be at most overlap / 2 ({0.5 * o})")
+            self._layers = (z0, dz, o)
         vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self.xy_step_mm = float(xy_step_mm)
@@ -108,27 +121,11 @@ class MeshSource:
         # Per-column reductions: numpy's axis=0 reduction over an (n, 3) array is several times slower.
         self.bounds_mm = (np.array([[vertices[:, a].min() for a in range(3)], [vertices[:, a].max() for a in range(3)]])
                           if len(vertices) else np.zeros((2, 3)))
-        steps = (edge_steps(vertices, faces, self.xy_step_mm, self.z_step_mm, squared=True) if len(faces)
-                 else np.zeros((0, 3)))
-        # Triangles whose edges are all within a step add nothing to their corners (vertices).
-        longest = np.maximum(np.maximum(steps[:, 0], steps[:, 1]), steps[:, 2])  # (f,) faster than max(axis=1)
-        dense = np.flatnonzero(longest > 1 + 2e-9)  # squared steps
-        steps, faces = np.sqrt(steps[dense]), faces[dense]
-        # Steep triangles are sampled along level lines z = k * z_step (points xy_step apart on
-        # each), the rest on a barycentric grid. Level lines are right when consecutive ones
-        # lie at most xy_step / 2 apart in xy, i.e. |grad z| >= 2 z_step / xy_step: then a
-        # wall costs (height / z_step) x (width / xy_step) samples, where a grid whose edges
-        # all climb would need (height / z_step)^2.
-        # Corner coordinates as flat (t, 3) arrays per axis: gathers and the normal's products on
-        # contiguous columns (np.cross and the (t, 3, 3) corner array were half the build).
-        cx, cy, cz = (np.ascontiguousarray(vertices[:, a])[faces] for a in range(3))  # (t, 3) each
-        u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (t,) x, y, z of corner 1 - corner 0
-        w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
-        normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
-        steep = np.hypot(normal[0], normal[1]) >= (2 * self.z_step_mm / self.xy_step_mm) * np.abs(normal[2])
-        steep &= (normal[0] != 0) | (normal[1] != 0) | (normal[2] != 0)  # zero-area: the grid
-        self._init_levels(cx[steep], cy[steep], cz[steep])
-        steps, faces = steps[~steep], faces[~steep]
+        self._init_edges(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))  # edge rows: layers only
+        if self._layers is not None:
+            steps, faces = self._init_layered(vertices, faces)
+        else:
+            steps, faces = self._init_free(vertices, faces)
         # The grid grows from the corner opposite the longest edge, along its two edges, each
         # divided by its own count: a sliver (two long edges, one short) then costs
         # long x short samples, not long x long as an isotropic barycentric grid would.
@@ -151,13 +148,156 @@ class MeshSource:
         self._zmax = zmax[by_zmin]
         self._zmax_running = np.maximum.accumulate(self._zmax) if len(self._zmax) else self._zmax
 
-    def _init_levels(self, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray) -> None:
+    def _init_free(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Without a layer grid: level lines every z_step for steep triangles (as before layers existed).
+
+        Returns
+        -------
+        (steps, faces) : ndarray, shape (t, 3) float and (t, 3) int
+            The grid-sampled triangles and their edges' lengths in steps (`edge_steps`).
+        """
+        steps = (edge_steps(vertices, faces, self.xy_step_mm, self.z_step_mm, squared=True) if len(faces)
+                 else np.zeros((0, 3)))
+        # Triangles whose edges are all within a step add nothing to their corners (vertices).
+        longest = np.maximum(np.maximum(steps[:, 0], steps[:, 1]), steps[:, 2])  # (f,) faster than max(axis=1)
+        dense = np.flatnonzero(longest > 1 + 2e-9)  # squared steps
+        steps, faces = np.sqrt(steps[dense]), faces[dense]
+        # Steep triangles are sampled along level lines z = k * z_step (points xy_step apart on
+        # each), the rest on a barycentric grid. Level lines are right when consecutive ones
+        # lie at most xy_step / 2 apart in xy, i.e. |grad z| >= 2 z_step / xy_step: then a
+        # wall costs (height / z_step) x (width / xy_step) samples, where a grid whose edges
+        # all climb would need (height / z_step)^2.
+        # Corner coordinates as flat (t, 3) arrays per axis: gathers and the normal's products on
+        # contiguous columns (np.cross and the (t, 3, 3) corner array were half the build).
+        cx, cy, cz = (np.ascontiguousarray(vertices[:, a])[faces] for a in range(3))  # (t, 3) each
+        u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (t,) x, y, z of corner 1 - corner 0
+        w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
+        normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
+        steep = np.hypot(normal[0], normal[1]) >= (2 * self.z_step_mm / self.xy_step_mm) * np.abs(normal[2])
+        steep &= (normal[0] != 0) | (normal[1] != 0) | (normal[2] != 0)  # zero-area: the grid
+        self._init_levels(cx[steep], cy[steep], cz[steep])
+        return steps[~steep], faces[~steep]
+
+    def _init_layered(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """With the layer grid (z0, dz, o): sort the triangles into four kinds by what they need.
+
+        With s = xy_step, g = |grad z| of a triangle and B_b = z0 + b dz the layer boundaries
+        (each the middle of band b, so in band b and in the slabs of layers b - 1 and b):
+
+        - small (every edge <= s in xy) and less than o tall: nothing. Such a triangle cannot
+          reach a band or a slab (both at least o tall, half-open) without a corner in it, and
+          its corners are vertices, which every slab returns; any point of it is within s of
+          any of its corners.
+        - small and at least o tall: one point on each boundary B_b it crosses. A band or slab
+          it reaches without a corner inside is crossed whole, so holds a boundary.
+        - steep (g >= o / s): level lines at B_b + j dz / m, j < m, m = ceil(dz / (g s)), so
+          consecutive lines are <= s apart in xy; points <= s apart on each line, ends included;
+          and on each edge along which consecutive lines' ends are more than s apart, points
+          <= s / 2 apart. Then every point of the triangle in a slab is within s of one of its
+          samples in that slab (see `points_in`).
+        - the rest: the barycentric grid of steps (xy_step, z_step), as without layers.
+
+        Returns
+        -------
+        (steps, faces) : ndarray, shape (t, 3) float and (t, 3) int
+            The grid-sampled triangles and their edges' lengths in steps (`edge_steps`).
+        """
+        z0, dz, o = self._layers
+        s = self.xy_step_mm
+        cx, cy, cz = (np.ascontiguousarray(vertices[:, a])[faces] for a in range(3))  # (f, 3) each, mm
+        longest_xy2 = np.zeros(len(faces))  # (f,) squared xy length of the longest edge: the xy diameter
+        for a, b in ((1, 2), (2, 0), (0, 1)):
+            np.maximum(longest_xy2, (cx[:, b] - cx[:, a]) ** 2 + (cy[:, b] - cy[:, a]) ** 2, out=longest_xy2)
+        extent = (np.maximum(np.maximum(cz[:, 0], cz[:, 1]), cz[:, 2])
+                  - np.minimum(np.minimum(cz[:, 0], cz[:, 1]), cz[:, 2]))  # (f,) mm
+        # The margins err towards sampling: a triangle exactly s wide or o tall is treated as bigger.
+        small = longest_xy2 <= s * s * (1 - 1e-9)
+        anchor = small & (extent >= o * (1 - 1e-9))
+        u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (f,) x, y, z of corner 1 - corner 0
+        w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
+        normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
+        across = np.hypot(normal[0], normal[1])  # g = across / |normal z|
+        upright = np.abs(normal[2])
+        # g >= o / s: the lowest line of a slab (B_b, o / 2 above its floor) is then <= s / 2 away in
+        # xy from any point of the triangle below it, and likewise the highest from above.
+        steep = ~small & (across >= (o / s) * upright) & (across > 0)
+        grid = ~small & ~steep
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lines = np.where(steep, np.maximum(np.ceil(dz * upright / (across * s) - 1e-9), 1), 1.0)  # (f,) m
+        levels = steep | anchor
+        # The bound for a steep triangle (g = across / upright, lines gap = dz / m apart in z,
+        # so gap / g <= s apart in xy): a point of it in a slab, followed up or down its steepest
+        # path, meets a line or an edge within reach = max(gap / 2, face) / g in xy, where
+        # face = min(o / 2, gap) is the most a slab's floor (ceiling) lies below its lowest
+        # (above its highest) line: the shorter way between two lines, or straight towards the
+        # slab's inside from a face. Points s_line = 2 (s - reach) apart on every line, and
+        # s - reach apart on an edge where its lines' ends are not close enough, then put a
+        # sample of the same slab within s (reach <= s / 2 by the choice of m and g >= o / s).
+        inv_g = np.where(steep, upright / np.where(across > 0, across, 1.0), 0.0)  # (f,) 1 / g, 0 for walls
+        gap_all = dz / lines  # (f,) mm
+        face_all = np.minimum(0.5 * o, gap_all)
+        reach_all = np.maximum(0.5 * gap_all, face_all) * inv_g  # (f,) mm, <= s / 2 for steep ones
+        self._init_levels(cx[levels], cy[levels], cz[levels], per_layer=lines[levels], single=anchor[levels],
+                          line_step=2 * (s - reach_all[levels]))
+        # Edge points where the lines' ends alone are too sparse: an edge of xy length L and rise h
+        # meets consecutive lines L gap / h apart in xy, and a point reaching it between two lines
+        # is within (gap / g + L gap / h) / 2 of a line's end; next to a face within face L / h.
+        # Where either exceeds s, points s - reach apart along the whole edge (corners excluded,
+        # they are vertices); a horizontal edge longer than that always gets them.
+        origins, edge_steps_, counts = [], [], []
+        ex_, ey_, ez_ = cx[steep], cy[steep], cz[steep]
+        gap, face, inv_gs = gap_all[steep], face_all[steep], inv_g[steep]
+        spacing = s - reach_all[steep]  # (t,) mm, >= s / 2
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            d = np.stack([ex_[:, b] - ex_[:, a], ey_[:, b] - ey_[:, a], ez_[:, b] - ez_[:, a]], axis=1)  # (t, 3)
+            length = np.hypot(d[:, 0], d[:, 1])
+            rise = np.abs(d[:, 2])
+            n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
+            margin = 1 - 1e-9  # when in doubt, sample
+            sparse = ((gap * (rise * inv_gs + length) > 2 * s * rise * margin)
+                      | (face * length > s * rise * margin))
+            need = np.flatnonzero(sparse & (n >= 2))
+            step = d[need] / n[need, None]
+            start = np.stack([ex_[need, a], ey_[need, a], ez_[need, a]], axis=1)
+            origins.append(start + step)  # the first point after the corner (corners are vertices)
+            edge_steps_.append(step)
+            counts.append(n[need] - 2)  # last j of points origin + j step, j = 0 .. n - 2
+        self._init_edges(np.concatenate(origins), np.concatenate(edge_steps_), np.concatenate(counts))
+        keep = np.flatnonzero(grid)
+        steps = (np.sqrt(edge_steps(vertices, faces[keep], self.xy_step_mm, self.z_step_mm, squared=True))
+                 if len(keep) else np.zeros((0, 3)))
+        return steps, faces[keep]
+
+    def _init_edges(self, origins: np.ndarray, steps: np.ndarray, last: np.ndarray) -> None:
+        """Rows of edge points origin + j step, j = 0 .. last, indexed by their lowest z.
+
+        Parameters
+        ----------
+        origins, steps : ndarray, shape (e, 3)
+            mm.
+        last : ndarray, shape (e,) float (whole numbers >= 0)
+        """
+        z_first, z_last = origins[:, 2], origins[:, 2] + last * steps[:, 2]
+        zmin, zmax = np.minimum(z_first, z_last), np.maximum(z_first, z_last)
+        order = np.argsort(zmin, kind="stable")
+        self._edge_origin, self._edge_step, self._edge_last = origins[order], steps[order], last[order]
+        self._edge_zmin, self._edge_zmax = zmin[order], zmax[order]
+        self._edge_zmax_running = np.maximum.accumulate(self._edge_zmax) if len(order) else self._edge_zmax
+
+    def _init_levels(self, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray, *, per_layer: np.ndarray | None = None,
+                     single: np.ndarray | None = None, line_step: np.ndarray | None = None) -> None:
         """Steep triangles, corners sorted by z and indexed by their lowest z.
 
         Parameters
         ----------
         cx, cy, cz : ndarray, shape (t, 3)
             x, y and z of each steep triangle's three corners, mm.
+        per_layer : ndarray, shape (t,) float (whole numbers >= 1), or None
+            With layers: the triangle's lines per layer height m (at z0 + (b + j / m) dz).
+        single : ndarray, shape (t,) bool, or None
+            With layers: one point per line (the line's end on the low-high edge), not a row.
+        line_step : ndarray, shape (t,) float, or None
+            With layers: the most xy distance between points on a line, mm (else xy_step).
         """
         z0, z1, z2 = cz[:, 0], cz[:, 1], cz[:, 2]
         # First lowest and last highest corner: always two different corners (all equal: 0, 2).
@@ -191,6 +331,10 @@ class MeshSource:
             self._inv_upper = np.where(rise_upper > 0, 1 / rise_upper, 0.0)
         self._level_zmax_running = (np.maximum.accumulate(self._level_zmax) if len(order)
                                     else self._level_zmax)
+        if per_layer is not None:
+            self._per_layer = np.asarray(per_layer, dtype=np.float64)[order]  # (t,) m
+            self._single = np.asarray(single, dtype=bool)[order]
+            self._line_step = np.asarray(line_step, dtype=np.float64)[order]
 
     def __len__(self) -> int:
         return len(self._vertices)
@@ -199,12 +343,16 @@ class MeshSource:
         """Indices (into the sorted grid or level arrays) of the sampled triangles reaching [z_lo, z_hi)."""
         zmin, zmax, running = ((self._level_zmin, self._level_zmax, self._level_zmax_running) if steep
                                else (self._zmin, self._zmax, self._zmax_running))
-        hi = int(np.searchsorted(zmin, z_hi, side="left"))  # zmin < z_hi
-        lo = int(np.searchsorted(running, z_lo, side="left"))  # first possible zmax >= z_lo
-        if hi <= lo:
-            return np.zeros(0, dtype=np.int64)
-        candidates = np.arange(lo, hi)
-        return candidates[zmax[lo:hi] >= z_lo]
+        return _reaching(zmin, zmax, running, z_lo, z_hi)
+
+    def _edge_rows(self, z_lo: float, z_hi: float) -> np.ndarray:
+        """The edge points (layers only) with z in [z_lo, z_hi), shape (k, 3) mm."""
+        rows = _reaching(self._edge_zmin, self._edge_zmax, self._edge_zmax_running, z_lo, z_hi)
+        if not len(rows):
+            return np.zeros((0, 3))
+        pad = 1e-6 * max(1.0, abs(z_hi), abs(z_lo))
+        return _along_rows(self._edge_origin[rows], self._edge_step[rows], self._edge_last[rows], z_lo, z_hi, pad)
+
 
     def points_in(self, z_lo: float, z_hi: float) -> np.ndarray:
         """Vertices with z_lo <= z < z_hi plus the surface samples of the triangles crossing it.
@@ -256,14 +404,18 @@ class MeshSource:
         steep = self.crossing(z_lo, z_hi, steep=True)
         if len(steep):
             # Level lines in the slab per triangle: about slab height / z_step, each a short row.
+            per_mm = (1 / self.z_step_mm if self._layers is None
+                      else self._per_layer[steep] / self._layers[1])  # lines per mm of z
             levels = np.floor((np.minimum(self._level_zmax[steep], z_hi) - np.maximum(self._level_zmin[steep], z_lo))
-                              / self.z_step_mm) + 2
+                              * per_mm) + 2
             cumulative = np.cumsum(levels)
             per_batch = max(1, _CHUNK_POINTS // 64)  # rows per batch; a row holds a few dozen samples
             cuts = np.searchsorted(cumulative, np.arange(per_batch, int(cumulative[-1]), per_batch)) + 1
             cuts = np.unique(np.concatenate([[0], np.minimum(cuts, len(steep)), [len(steep)]]))
             for start, stop in zip(cuts[:-1], cuts[1:]):
                 parts.append(self._level_samples(steep[start:stop], z_lo, z_hi))
+        if len(self._edge_last):
+            parts.append(self._edge_rows(z_lo, z_hi))
         return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
 
     def _samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
@@ -320,13 +472,28 @@ class MeshSource:
         xy_step apart. O(rows + samples).
         """
         z_low, z_high = self._level_zmin[tri], self._level_zmax[tri]
-        h = self.z_step_mm
-        k_first = np.ceil(np.maximum(z_low, z_lo) / h - 1e-9).astype(np.int64)
-        k_last = np.floor(np.minimum(z_high, z_hi) / h + 1e-9).astype(np.int64)
+        if self._layers is None:
+            h = self.z_step_mm
+            k_first = np.ceil(np.maximum(z_low, z_lo) / h - 1e-9).astype(np.int64)
+            k_last = np.floor(np.minimum(z_high, z_hi) / h + 1e-9).astype(np.int64)
+        else:
+            # Line k of a triangle with m lines per layer: B_b + j dz / m, b = k // m, j = k % m.
+            # One spare line each side; the exact filter below decides.
+            z0, dz, _ = self._layers
+            m = self._per_layer[tri]
+            k_first = np.floor((np.maximum(z_low, z_lo) - z0) / dz * m).astype(np.int64) - 1
+            k_last = np.floor((np.minimum(z_high, z_hi) - z0) / dz * m).astype(np.int64) + 1
         per_tri = np.maximum(k_last - k_first + 1, 0)
         row_tri = np.repeat(tri, per_tri)  # (rows,) triangle of each level line
         k = np.arange(len(row_tri)) - np.repeat(np.cumsum(per_tri) - per_tri, per_tri) + np.repeat(k_first, per_tri)
-        z = k * h  # (rows,) the level of each line
+        if self._layers is None:
+            z = k * h  # (rows,) the level of each line
+        else:
+            m_row = self._per_layer[row_tri]
+            b = np.floor(k / m_row)
+            # The boundary itself (j = 0) is z0 + b dz to the bit, as LayerGrid computes it, so it
+            # lies inside band b however the band's faces round.
+            z = (z0 + b * dz) + (k - b * m_row) * (dz / m_row)
         keep = (z >= z_lo) & (z < z_hi) & (z >= self._level_zmin[row_tri]) & (z <= self._level_zmax[row_tri])
         t, z = row_tri[keep], z[keep]
         from_low = z - self._level_zmin[t]
@@ -342,7 +509,11 @@ class MeshSource:
             stop = base + short_part * np.where(below, self._lower_d[a][t], self._upper_d[a][t])
             ends.append((start, stop - start))
         length = np.hypot(ends[0][1], ends[1][1])
-        gaps = np.ceil(length / self.xy_step_mm - 1e-9).astype(np.int64)  # (rows,) >= 0
+        if self._layers is None:
+            gaps = np.ceil(length / self.xy_step_mm - 1e-9).astype(np.int64)  # (rows,) >= 0
+        else:
+            gaps = np.ceil(length / self._line_step[t] - 1e-9).astype(np.int64)
+            gaps[self._single[t]] = 0  # small triangles: the line's first end is enough
         count = gaps + 1
         out = np.empty((int(count.sum()), 3))  # (k, 3)
         # Per-line values are expanded to the line's points with np.repeat (a sequential copy)
@@ -354,6 +525,20 @@ class MeshSource:
             out[:, a] = np.repeat(start, count) + fraction * np.repeat(span, count)
         out[:, 2] = np.repeat(z, count)
         return out
+
+
+def _reaching(zmin: np.ndarray, zmax: np.ndarray, running: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
+    """Indices i with zmin[i] < z_hi and zmax[i] >= z_lo: O(log n + candidates).
+
+    zmin is ascending and running its running maximum of zmax, so the candidates are one
+    binary search each side away.
+    """
+    hi = int(np.searchsorted(zmin, z_hi, side="left"))  # zmin < z_hi
+    lo = int(np.searchsorted(running, z_lo, side="left"))  # first possible zmax >= z_lo
+    if hi <= lo:
+        return np.zeros(0, dtype=np.int64)
+    candidates = np.arange(lo, hi)
+    return candidates[zmax[lo:hi] >= z_lo]
 
 
 def _along_rows(origins: np.ndarray, steps: np.ndarray, last: np.ndarray, z_lo: float, z_hi: float,
