@@ -3,6 +3,13 @@
 Usage::
 
     python benchmarks/bench_densify.py [--xy 0.4] [--layer 0.2] [--overlap 0.1] [--repeats 3]
+    python benchmarks/bench_densify.py --layers [--resin] [--repeats 3]
+
+``--layers`` instead compares MeshSource without and with ``layers=(z0, dz, o)`` at
+dz / r / o = 0.2 / 0.4 / 0.1 and 3.3 / 1.0 / 0.5 (the paper's), and with ``--resin`` also
+0.05 / 0.05 / 0.025 (a minute or so): build and slab CPU seconds (best of the repeats),
+samples, the ratios, and the analysis' verdicts (run_topology with the mesh's containment)
+from each source, to show whether the topology changes.
 
 Loads the Stanford dragon (y up, 100 mm, placed on the bed), builds both sources with the
 analysis' steps (xy r/2, z o/2), asks every slab of the grid in the analysis' order, and prints
@@ -93,15 +100,71 @@ def _run(make, v, f, r, dz, o):
     return c1 - c0, slab_s, samples, cells
 
 
+def _slabs(src, grid):
+    """(CPU s of every slab query in the analysis' order, samples)."""
+    seconds, samples = 0.0, 0
+    for i in range(grid.n_layers):
+        t = time.process_time()
+        p = src.points_in(*grid.slab(i))
+        seconds += time.process_time() - t
+        samples += len(p)
+    return seconds, samples
+
+
+def _verdicts(result) -> str:
+    f, e = result.filled, result.empty
+    return (f"bodies {f.bodies} cycles {f.cycles} holes {f.holes} islands {f.islands} "
+            f"solid holes {result.solid.holes} enclosed air {e.enclosed_regions} watertight {e.watertight}")
+
+
+def compare_layers(v, faces, settings, repeats: int) -> None:
+    """Print, per (dz, r, o): MeshSource without and with layers= (best of `repeats`), then both analyses."""
+    from gatekeeper.models.containment import MeshContainment
+    from gatekeeper.topology.pipeline import run_topology
+
+    inside = MeshContainment(v, faces).inside_mask
+    bounds = np.array([v.min(axis=0), v.max(axis=0)])
+    print(f"dragon {len(v):,} vertices, {len(faces):,} faces; MeshSource(xy_step r/2, z_step o/2) without "
+          f"and with layers=(z0, dz, o); best of {repeats}, CPU s")
+    for dz, r, o in settings:
+        grid = LayerGrid.covering(bounds, r, dz, o)
+        layers = (grid.z0, grid.layer_height_mm, grid.overlap_mm)
+        best = {}
+        for _ in range(repeats):
+            for name, lay in (("without", None), ("with", layers)):
+                c0 = time.process_time()
+                src = MeshSource(v, faces, r / 2, o / 2, layers=lay)
+                build = time.process_time() - c0
+                slabs, samples = _slabs(src, grid)
+                old = best.get(name, (np.inf, np.inf, samples))
+                best[name] = (min(old[0], build), min(old[1], slabs), samples)
+        print(f"  dz {dz} r {r} o {o} ({grid.n_layers} layers):")
+        for name, (build, slabs, samples) in best.items():
+            print(f"    {name:7s} build {build:6.3f}  slabs {slabs:6.3f}  total {build + slabs:6.3f}  samples {samples:,}")
+        (b0, s0, n0), (b1, s1, n1) = best["without"], best["with"]
+        print(f"    with / without: build x{b1 / b0:.2f}, slabs x{s1 / s0:.2f}, total x{(b1 + s1) / (b0 + s0):.2f}, "
+              f"samples x{n1 / n0:.3f}")
+        for name, lay in (("without", None), ("with", layers)):
+            t = time.process_time()
+            result = run_topology(MeshSource(v, faces, r / 2, o / 2, layers=lay), grid, inside=inside)
+            print(f"    analysis {name:7s} {_verdicts(result)}  ({time.process_time() - t:.1f} CPU s)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--xy", type=float, default=0.4)
     ap.add_argument("--layer", type=float, default=0.2)
     ap.add_argument("--overlap", type=float, default=0.1)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--layers", action="store_true", help="compare MeshSource without and with layers=")
+    ap.add_argument("--resin", action="store_true", help="with --layers: also 0.05 / 0.05 / 0.025 (slow)")
     args = ap.parse_args(argv)
     model = load_model(DRAGON, up="y", scale_to_height_mm=100)
     v = model.vertices - model.vertices.min(axis=0)
+    if args.layers:
+        settings = [(0.2, 0.4, 0.1), (3.3, 1.0, 0.5)] + ([(0.05, 0.05, 0.025)] if args.resin else [])
+        compare_layers(v, model.faces, settings, args.repeats)
+        return 0
     before, label = _before_class()
     rows = {"before": [], "after": []}
     cells = {}

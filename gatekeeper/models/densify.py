@@ -115,13 +115,14 @@ class MeshSource:
         self.points_yielded = 0
         self.reuse_previous_slab = bool(reuse_previous_slab)
         self._tail = None  # (z_from, z_to, (k, 3) points with z in [z_from, z_to)) of the last slab
+        self._chunk = None  # with layers: (z_from, z_to, (k, 3) points with z in [z_from, z_to), their z)
+        self._chunk_layers = 4  # layers in the next chunk
         order = np.argsort(vertices[:, 2])  # any order among equal z will do
         self._vertices = vertices[order]  # (v, 3) ascending z, for the vertices of a slab
         self._vz = self._vertices[:, 2]
         # Per-column reductions: numpy's axis=0 reduction over an (n, 3) array is several times slower.
         self.bounds_mm = (np.array([[vertices[:, a].min() for a in range(3)], [vertices[:, a].max() for a in range(3)]])
                           if len(vertices) else np.zeros((2, 3)))
-        self._init_edges(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))  # edge rows: layers only
         if self._layers is not None:
             steps, faces = self._init_layered(vertices, faces)
         else:
@@ -190,12 +191,12 @@ class MeshSource:
           any of its corners.
         - small and at least o tall: one point on each boundary B_b it crosses. A band or slab
           it reaches without a corner inside is crossed whole, so holds a boundary.
-        - steep (g >= o / s): level lines at B_b + j dz / m, j < m, m = ceil(dz / (g s)), so
-          consecutive lines are <= s apart in xy; points <= s apart on each line, ends included;
-          and on each edge along which consecutive lines' ends are more than s apart, points
-          <= s / 2 apart. Then every point of the triangle in a slab is within s of one of its
-          samples in that slab (see `points_in`).
-        - the rest: the barycentric grid of steps (xy_step, z_step), as without layers.
+        - steep (g >= o / s): level lines at B_b + j dz / m, j < m, m = ceil(dz / (g s)), with
+          points on them and, where the lines' ends are too far apart, on the edges
+          (`_init_levels`); every point of the triangle in a slab is then within s of one of its
+          samples in that slab, and every band holds a line of each triangle crossing it.
+        - the rest (shallow): the barycentric grid of steps (xy_step, z_step), as without
+          layers; z_step <= o / 2 puts a sample of each edge crossing a band inside it.
 
         Returns
         -------
@@ -205,87 +206,34 @@ class MeshSource:
         z0, dz, o = self._layers
         s = self.xy_step_mm
         cx, cy, cz = (np.ascontiguousarray(vertices[:, a])[faces] for a in range(3))  # (f, 3) each, mm
-        longest_xy2 = np.zeros(len(faces))  # (f,) squared xy length of the longest edge: the xy diameter
-        for a, b in ((1, 2), (2, 0), (0, 1)):
-            np.maximum(longest_xy2, (cx[:, b] - cx[:, a]) ** 2 + (cy[:, b] - cy[:, a]) ** 2, out=longest_xy2)
-        extent = (np.maximum(np.maximum(cz[:, 0], cz[:, 1]), cz[:, 2])
-                  - np.minimum(np.minimum(cz[:, 0], cz[:, 1]), cz[:, 2]))  # (f,) mm
+        u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (f,) x, y, z of corner 1 - corner 0
+        w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
+        # Squared xy edge lengths from the two corner-0 edges and their difference (the third).
+        longest_xy2 = np.maximum(np.maximum(u[0] * u[0] + u[1] * u[1], w[0] * w[0] + w[1] * w[1]),
+                                 (w[0] - u[0]) ** 2 + (w[1] - u[1]) ** 2)  # (f,) the xy diameter, squared
+        extent = np.maximum(np.maximum(u[2], w[2]), 0) - np.minimum(np.minimum(u[2], w[2]), 0)  # (f,) z, mm
         # The margins err towards sampling: a triangle exactly s wide or o tall is treated as bigger.
         small = longest_xy2 <= s * s * (1 - 1e-9)
         anchor = small & (extent >= o * (1 - 1e-9))
-        u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (f,) x, y, z of corner 1 - corner 0
-        w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
         normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
         across = np.hypot(normal[0], normal[1])  # g = across / |normal z|
         upright = np.abs(normal[2])
-        # g >= o / s: the lowest line of a slab (B_b, o / 2 above its floor) is then <= s / 2 away in
-        # xy from any point of the triangle below it, and likewise the highest from above.
+        # g >= o / s: a slab's lowest line (B_b, o / 2 above its floor) is then <= s / 2 away in xy
+        # from every point of the triangle below it, and likewise its highest line from above.
         steep = ~small & (across >= (o / s) * upright) & (across > 0)
-        grid = ~small & ~steep
+        levels = np.flatnonzero(steep | anchor)
+        is_steep = steep[levels]
         with np.errstate(divide="ignore", invalid="ignore"):
-            lines = np.where(steep, np.maximum(np.ceil(dz * upright / (across * s) - 1e-9), 1), 1.0)  # (f,) m
-        levels = steep | anchor
-        # The bound for a steep triangle (g = across / upright, lines gap = dz / m apart in z,
-        # so gap / g <= s apart in xy): a point of it in a slab, followed up or down its steepest
-        # path, meets a line or an edge within reach = max(gap / 2, face) / g in xy, where
-        # face = min(o / 2, gap) is the most a slab's floor (ceiling) lies below its lowest
-        # (above its highest) line: the shorter way between two lines, or straight towards the
-        # slab's inside from a face. Points s_line = 2 (s - reach) apart on every line, and
-        # s - reach apart on an edge where its lines' ends are not close enough, then put a
-        # sample of the same slab within s (reach <= s / 2 by the choice of m and g >= o / s).
-        inv_g = np.where(steep, upright / np.where(across > 0, across, 1.0), 0.0)  # (f,) 1 / g, 0 for walls
-        gap_all = dz / lines  # (f,) mm
-        face_all = np.minimum(0.5 * o, gap_all)
-        reach_all = np.maximum(0.5 * gap_all, face_all) * inv_g  # (f,) mm, <= s / 2 for steep ones
-        self._init_levels(cx[levels], cy[levels], cz[levels], per_layer=lines[levels], single=anchor[levels],
-                          line_step=2 * (s - reach_all[levels]))
-        # Edge points where the lines' ends alone are too sparse: an edge of xy length L and rise h
-        # meets consecutive lines L gap / h apart in xy, and a point reaching it between two lines
-        # is within (gap / g + L gap / h) / 2 of a line's end; next to a face within face L / h.
-        # Where either exceeds s, points s - reach apart along the whole edge (corners excluded,
-        # they are vertices); a horizontal edge longer than that always gets them.
-        origins, edge_steps_, counts = [], [], []
-        ex_, ey_, ez_ = cx[steep], cy[steep], cz[steep]
-        gap, face, inv_gs = gap_all[steep], face_all[steep], inv_g[steep]
-        spacing = s - reach_all[steep]  # (t,) mm, >= s / 2
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            d = np.stack([ex_[:, b] - ex_[:, a], ey_[:, b] - ey_[:, a], ez_[:, b] - ez_[:, a]], axis=1)  # (t, 3)
-            length = np.hypot(d[:, 0], d[:, 1])
-            rise = np.abs(d[:, 2])
-            n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
-            margin = 1 - 1e-9  # when in doubt, sample
-            sparse = ((gap * (rise * inv_gs + length) > 2 * s * rise * margin)
-                      | (face * length > s * rise * margin))
-            need = np.flatnonzero(sparse & (n >= 2))
-            step = d[need] / n[need, None]
-            start = np.stack([ex_[need, a], ey_[need, a], ez_[need, a]], axis=1)
-            origins.append(start + step)  # the first point after the corner (corners are vertices)
-            edge_steps_.append(step)
-            counts.append(n[need] - 2)  # last j of points origin + j step, j = 0 .. n - 2
-        self._init_edges(np.concatenate(origins), np.concatenate(edge_steps_), np.concatenate(counts))
-        keep = np.flatnonzero(grid)
-        steps = (np.sqrt(edge_steps(vertices, faces[keep], self.xy_step_mm, self.z_step_mm, squared=True))
-                 if len(keep) else np.zeros((0, 3)))
-        return steps, faces[keep]
-
-    def _init_edges(self, origins: np.ndarray, steps: np.ndarray, last: np.ndarray) -> None:
-        """Rows of edge points origin + j step, j = 0 .. last, indexed by their lowest z.
-
-        Parameters
-        ----------
-        origins, steps : ndarray, shape (e, 3)
-            mm.
-        last : ndarray, shape (e,) float (whole numbers >= 0)
-        """
-        z_first, z_last = origins[:, 2], origins[:, 2] + last * steps[:, 2]
-        zmin, zmax = np.minimum(z_first, z_last), np.maximum(z_first, z_last)
-        order = np.argsort(zmin, kind="stable")
-        self._edge_origin, self._edge_step, self._edge_last = origins[order], steps[order], last[order]
-        self._edge_zmin, self._edge_zmax = zmin[order], zmax[order]
-        self._edge_zmax_running = np.maximum.accumulate(self._edge_zmax) if len(order) else self._edge_zmax
+            inv_g = np.where(is_steep, upright[levels] / across[levels], 0.0)  # (t,) 1 / g, 0 for walls
+        lines = np.maximum(np.ceil(dz * inv_g / s - 1e-9), 1)  # (t,) m: lines <= s apart in xy
+        self._init_levels(cx[levels], cy[levels], cz[levels], per_layer=lines, single=~is_steep, inv_g=inv_g)
+        grid = np.flatnonzero(~small & ~steep)
+        steps = (np.sqrt(edge_steps(vertices, faces[grid], self.xy_step_mm, self.z_step_mm, squared=True))
+                 if len(grid) else np.zeros((0, 3)))
+        return steps, faces[grid]
 
     def _init_levels(self, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray, *, per_layer: np.ndarray | None = None,
-                     single: np.ndarray | None = None, line_step: np.ndarray | None = None) -> None:
+                     single: np.ndarray | None = None, inv_g: np.ndarray | None = None) -> None:
         """Steep triangles, corners sorted by z and indexed by their lowest z.
 
         Parameters
@@ -296,9 +244,27 @@ class MeshSource:
             With layers: the triangle's lines per layer height m (at z0 + (b + j / m) dz).
         single : ndarray, shape (t,) bool, or None
             With layers: one point per line (the line's end on the low-high edge), not a row.
-        line_step : ndarray, shape (t,) float, or None
-            With layers: the most xy distance between points on a line, mm (else xy_step).
+        inv_g : ndarray, shape (t,) float, or None
+            With layers: 1 / |grad z| of each triangle (0 for a vertical one).
+
+        Notes
+        -----
+        With layers, a steep triangle's points make the bound of `points_in` as follows.
+        Lines gap = dz / m apart in z are gap / g <= s apart in xy. Follow a point p of the
+        triangle in a slab along the triangle's steepest path, up or down: it meets a line or
+        an edge within reach = max(gap / 2, face) / g in xy, where face = min(o / 2, gap) is
+        the most the slab's floor lies below its lowest line (its ceiling above its highest):
+        between two lines take the shorter way, next to a face the way into the slab. So the
+        points of each line are placed 2 (s - reach) apart (every point of the line within
+        s - reach of one), and an edge whose lines' ends leave a point of it further than that
+        from a sample of the slab gets points s - reach apart of its own: an edge of xy length
+        L and rise h meets consecutive lines L gap / h apart, so a point met on it between two
+        lines is within (gap / g + L gap / h) / 2 of p's nearest line end, and next to a face
+        within face L / h. Either way p has a sample of the slab within s; reach <= s / 2 by
+        the choice of m and g >= o / s. The edge points are fixed (n equal divisions of the
+        whole edge), so slabs share them like everything else.
         """
+
         z0, z1, z2 = cz[:, 0], cz[:, 1], cz[:, 2]
         # First lowest and last highest corner: always two different corners (all equal: 0, 2).
         low = np.where(z0 <= z1, np.where(z0 <= z2, 0, 2), np.where(z1 <= z2, 1, 2))
@@ -334,7 +300,42 @@ class MeshSource:
         if per_layer is not None:
             self._per_layer = np.asarray(per_layer, dtype=np.float64)[order]  # (t,) m
             self._single = np.asarray(single, dtype=bool)[order]
-            self._line_step = np.asarray(line_step, dtype=np.float64)[order]
+            dz, o, s = self._layers[1], self._layers[2], self.xy_step_mm
+            inv_g = np.asarray(inv_g, dtype=np.float64)[order]
+            rises = (self._level_zmax - self._level_zmin, self._mid_z - self._level_zmin, self._level_zmax - self._mid_z)
+            lengths = [np.hypot(d[0], d[1]) for d in (self._long_d, self._lower_d, self._upper_d)]
+            # The cut through the middle corner, the widest line; lines average about half of it.
+            to_mid = (self._mid_z - self._level_zmin) * self._inv_long
+            width = np.hypot(*(self._mid_xy[a] - self._low_xy[a] - to_mid * self._long_d[a] for a in range(2)))
+            margin = 1 - 1e-9  # when in doubt, sample
+
+            def plan(m):
+                """(cost estimate, line spacing, edge divisions per edge) with m lines per layer."""
+                gap = dz / m  # (t,) mm between lines
+                face = np.minimum(0.5 * o, gap)
+                spacing = s - np.maximum(0.5 * gap, face) * inv_g  # (t,) mm, s - reach >= s / 2
+                cost = (rises[0] / gap + 1) * (0.5 * width / (2 * spacing) + 1.5)
+                divisions = []
+                for length, rise in zip(lengths, rises):
+                    n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
+                    sparse = ((gap * (rise * inv_g + length) > 2 * s * rise * margin)
+                              | (face * length > s * rise * margin))
+                    n = np.where(sparse & (n >= 2) & ~self._single, n, 0.0)
+                    cost = cost + np.maximum(n - 1, 0)
+                    divisions.append(n)
+                return cost, 2 * spacing, divisions
+
+            # More lines than the fewest allowed (m0 = ceil(dz / (g s))) can cost less: they come
+            # closer in xy, so lines' ends along the edges too, and fewer edges need points of
+            # their own. Each triangle takes the cheapest of m0, 2 m0, 3 m0 by an estimate.
+            m0 = np.asarray(per_layer, dtype=np.float64)[order]
+            plans = [plan(m0 * k) for k in (1, 2, 3)]
+            best = np.argmin(np.stack([p[0] for p in plans]), axis=0)  # (t,)
+            pick = [best == k for k in range(3)]
+            self._per_layer = np.select(pick, [m0 * k for k in (1, 2, 3)])  # (t,) m
+            self._line_step = np.select(pick, [p[1] for p in plans])
+            # Per edge (low-high, low-middle, middle-high): divisions of its own points, 0 for none.
+            self._edge_n = [np.select(pick, [p[2][e] for p in plans]) for e in range(3)]
 
     def __len__(self) -> int:
         return len(self._vertices)
@@ -345,14 +346,24 @@ class MeshSource:
                                else (self._zmin, self._zmax, self._zmax_running))
         return _reaching(zmin, zmax, running, z_lo, z_hi)
 
-    def _edge_rows(self, z_lo: float, z_hi: float) -> np.ndarray:
-        """The edge points (layers only) with z in [z_lo, z_hi), shape (k, 3) mm."""
-        rows = _reaching(self._edge_zmin, self._edge_zmax, self._edge_zmax_running, z_lo, z_hi)
-        if not len(rows):
-            return np.zeros((0, 3))
-        pad = 1e-6 * max(1.0, abs(z_hi), abs(z_lo))
-        return _along_rows(self._edge_origin[rows], self._edge_step[rows], self._edge_last[rows], z_lo, z_hi, pad)
+    def _edge_samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
+        """Steep triangles' own edge points (layers only) with z in [z_lo, z_hi), shape (k, 3) mm.
 
+        Edge e of triangle t, with n = _edge_n[e][t] >= 2 divisions: corner + j d / n for
+        j = 1 .. n - 1 (the corners are vertices).
+        """
+        origins, steps, last = [], [], []
+        starts = ((self._low_xy, self._level_zmin), (self._low_xy, self._level_zmin), (self._mid_xy, self._mid_z))
+        ends = ((self._long_d, self._level_zmax), (self._lower_d, self._mid_z), (self._upper_d, self._level_zmax))
+        for n_e, (xy, z), (d, z_end) in zip(self._edge_n, starts, ends):
+            t = tri[n_e[tri] > 0]
+            n = n_e[t]
+            step = np.stack([d[0][t] / n, d[1][t] / n, (z_end[t] - z[t]) / n], axis=1)  # (e, 3)
+            origins.append(np.stack([xy[0][t], xy[1][t], z[t]], axis=1) + step)
+            steps.append(step)
+            last.append(n - 2)
+        pad = 1e-6 * max(1.0, abs(z_hi), abs(z_lo))
+        return _along_rows(np.concatenate(origins), np.concatenate(steps), np.concatenate(last), z_lo, z_hi, pad)
 
     def points_in(self, z_lo: float, z_hi: float) -> np.ndarray:
         """Vertices with z_lo <= z < z_hi plus the surface samples of the triangles crossing it.
@@ -372,20 +383,60 @@ class MeshSource:
         the caller may write to what it gets) and the next slab only computes [previous top,
         z_hi): a third fewer level lines and grid rows at the default overlap of half a layer
         (the per-triangle work stays). Any other query order computes the whole slab.
+
+        With layers, the slab's points are cut from a chunk of several layers made at once
+        and kept until a query leaves it (the next chunk keeps its part above the query's
+        floor): the per-triangle work of a slab is mostly numpy calls on short arrays, so
+        a few layers at a time cost about what one did. A chunk holds about a million points
+        (1 to 16 layers), never the whole model.
+
+        With layers, the guarantees are, for the slabs [z0 + i dz - o / 2, z0 + (i + 1) dz + o / 2)
+        and bands [z0 + b dz - o / 2, z0 + b dz + o / 2) of that grid (faces as LayerGrid
+        computes them):
+
+        1. every vertex with z in the slab is returned;
+        2. every band and every slab holds a sample of each triangle reaching it (a corner,
+           or a point of the triangle's cut at a layer boundary);
+        3. every point of a triangle in a slab has a sample of that slab within xy_step in
+           xy (its z may differ by up to a layer), proved for the steep and small triangles
+           (`_init_layered`, `_init_levels`); the shallow ones keep the grid of (xy_step,
+           z_step) steps, whose cells put a sample within xy_step of every point at least a
+           cell's height inside the slab (brute-force tests found no exception at the faces);
+        4. the samples are fixed points of the surface, so slabs see exactly the points of a
+           fixed set with z in [z_lo, z_hi), whatever the query order or reuse.
         """
         z_lo, z_hi = float(z_lo), float(z_hi)
         tail = self._tail
-        if self.reuse_previous_slab and tail is not None and tail[0] <= z_lo < tail[1] <= z_hi:
+        if self.reuse_previous_slab and self._layers is not None:
+            points = self._from_chunk(z_lo, z_hi)
+        elif self.reuse_previous_slab and tail is not None and tail[0] <= z_lo < tail[1] <= z_hi:
             # np.compress: a mask row selection of an (k, 3) array ~10x faster than tail[mask].
             kept = np.compress(tail[2][:, 2] >= z_lo, tail[2], axis=0)  # (k1, 3) the points in [z_lo, previous top)
             points = np.concatenate([kept, self._compute(tail[1], z_hi)])
         else:
             points = self._compute(z_lo, z_hi)
-        if self.reuse_previous_slab:
+        if self.reuse_previous_slab and self._layers is None:
             middle = 0.5 * (z_lo + z_hi)
             self._tail = (middle, z_hi, np.compress(points[:, 2] >= middle, points, axis=0))  # half a slab
         self.points_yielded += len(points)
         return points
+
+    def _from_chunk(self, z_lo: float, z_hi: float) -> np.ndarray:
+        """[z_lo, z_hi) cut from the current chunk, made or extended first if it does not hold it."""
+        chunk = self._chunk
+        if chunk is None or not (chunk[0] <= z_lo and z_hi <= chunk[1]):
+            top = max(z_hi, z_lo + self._chunk_layers * self._layers[1])
+            if chunk is not None and chunk[0] <= z_lo < chunk[1] < top:
+                kept = np.compress(chunk[3] >= z_lo, chunk[2], axis=0)  # (k1, 3) already made
+                points = np.concatenate([kept, self._compute(chunk[1], top)])
+            else:
+                points = self._compute(z_lo, top)
+            # The next chunk's height from this one's density: about _CHUNK_POINTS / 4 points.
+            per_layer = len(points) / max((top - z_lo) / self._layers[1], 1.0)
+            self._chunk_layers = int(min(16, max(1, (_CHUNK_POINTS // 4) / max(per_layer, 1.0))))
+            chunk = self._chunk = (z_lo, top, points, np.ascontiguousarray(points[:, 2]))
+        z = chunk[3]
+        return np.compress((z >= z_lo) & (z < z_hi), chunk[2], axis=0)  # a copy: the caller may write to it
 
     def _compute(self, z_lo: float, z_hi: float) -> np.ndarray:
         """The points of [z_lo, z_hi) made from scratch, shape (k, 3) mm."""
@@ -414,8 +465,8 @@ class MeshSource:
             cuts = np.unique(np.concatenate([[0], np.minimum(cuts, len(steep)), [len(steep)]]))
             for start, stop in zip(cuts[:-1], cuts[1:]):
                 parts.append(self._level_samples(steep[start:stop], z_lo, z_hi))
-        if len(self._edge_last):
-            parts.append(self._edge_rows(z_lo, z_hi))
+            if self._layers is not None:
+                parts.append(self._edge_samples(steep, z_lo, z_hi))
         return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
 
     def _samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
