@@ -3,13 +3,14 @@
 Usage::
 
     python benchmarks/bench_densify.py [--xy 0.4] [--layer 0.2] [--overlap 0.1] [--repeats 3]
-    python benchmarks/bench_densify.py --layers [--resin] [--repeats 3]
+    python benchmarks/bench_densify.py --layers [--resin] [--reference 2] [--repeats 3]
 
 ``--layers`` instead compares MeshSource without and with ``layers=(z0, dz, o)`` at
 dz / r / o = 0.2 / 0.4 / 0.1 and 3.3 / 1.0 / 0.5 (the paper's), and with ``--resin`` also
 0.05 / 0.05 / 0.025 (a minute or so): build and slab CPU seconds (best of the repeats),
 samples, the ratios, and the analysis' verdicts (run_topology with the mesh's containment)
-from each source, to show whether the topology changes.
+from each source, to show whether the topology changes; ``--reference F`` adds the analysis
+from a source F times denser (xy and z steps / F, no layers) to judge any difference.
 
 Loads the Stanford dragon (y up, 100 mm, placed on the bed), builds both sources with the
 analysis' steps (xy r/2, z o/2), asks every slab of the grid in the analysis' order, and prints
@@ -117,8 +118,10 @@ def _verdicts(result) -> str:
             f"solid holes {result.solid.holes} enclosed air {e.enclosed_regions} watertight {e.watertight}")
 
 
-def compare_layers(v, faces, settings, repeats: int) -> None:
-    """Print, per (dz, r, o): MeshSource without and with layers= (best of `repeats`), then both analyses."""
+def compare_layers(v, faces, settings, repeats: int, reference: float = 0.0) -> None:
+    """Print, per (dz, r, o): MeshSource without and with layers= (best of `repeats`), then both
+    analyses, and with `reference` > 1 also that of a source `reference` times denser in xy and z
+    (no layers), to judge a difference between the two."""
     from gatekeeper.models.containment import MeshContainment
     from gatekeeper.topology.pipeline import run_topology
 
@@ -148,6 +151,10 @@ def compare_layers(v, faces, settings, repeats: int) -> None:
             t = time.process_time()
             result = run_topology(MeshSource(v, faces, r / 2, o / 2, layers=lay), grid, inside=inside)
             print(f"    analysis {name:7s} {_verdicts(result)}  ({time.process_time() - t:.1f} CPU s)")
+        if reference > 1 and dz >= 0.1:  # not at resin steps: minutes
+            t = time.process_time()
+            result = run_topology(MeshSource(v, faces, r / 2 / reference, o / 2 / reference), grid, inside=inside)
+            print(f"    analysis x{reference:g} denser {_verdicts(result)}  ({time.process_time() - t:.1f} CPU s)")
 
 
 def main(argv=None) -> int:
@@ -158,12 +165,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--layers", action="store_true", help="compare MeshSource without and with layers=")
     ap.add_argument("--resin", action="store_true", help="with --layers: also 0.05 / 0.05 / 0.025 (slow)")
+    ap.add_argument("--reference", type=float, default=0.0,
+                    help="with --layers: also analyse with a source this many times denser (no layers)")
     args = ap.parse_args(argv)
     model = load_model(DRAGON, up="y", scale_to_height_mm=100)
     v = model.vertices - model.vertices.min(axis=0)
     if args.layers:
         settings = [(0.2, 0.4, 0.1), (3.3, 1.0, 0.5)] + ([(0.05, 0.05, 0.025)] if args.resin else [])
-        compare_layers(v, model.faces, settings, args.repeats)
+        compare_layers(v, model.faces, settings, args.repeats, args.reference)
         return 0
     before, label = _before_class()
     rows = {"before": [], "after": []}

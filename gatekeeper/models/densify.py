@@ -70,7 +70,17 @@ class MeshSource:
         overlap band holds samples of every triangle crossing it.
     reuse_previous_slab : bool
         Keep the upper half of each slab's points for the next, overlapping slab (see
-        `points_in`). False recomputes every slab (the behaviour before; benchmarks compare).
+        `points_in`); with layers, a chunk of layers. False recomputes every slab (the
+        behaviour before; benchmarks and tests compare).
+    layers : (z0_mm, layer_height_mm, overlap_mm) or None
+        The layer grid the slabs will come from: pass ``(grid.z0, grid.layer_height_mm,
+        grid.overlap_mm)`` of the LayerGrid the analysis uses (0 < overlap < layer height;
+        z_step_mm must be <= overlap / 2). The samples are then placed for that grid's slabs
+        and bands rather than z_step apart: far fewer on steep triangles (the dragon at
+        0.2 / 0.4 / 0.1: about half the samples), with the guarantees of `points_in`. Queries
+        may still be any z range (the points are fixed, and exactly those in the range are
+        returned), but the band and xy guarantees hold for that grid's slabs and bands. None:
+        the z_step sampling, exactly as before layers existed.
 
     Attributes
     ----------
@@ -82,9 +92,9 @@ class MeshSource:
     -----
     Construction is O(f log f): triangles are sorted by their lowest z, with a running
     maximum of their highest z, so the triangles crossing a slab are one binary search
-    away. A triangle is steep when |grad z| >= 2 z_step / xy_step (consecutive level lines
-    at most xy_step / 2 apart in xy); triangles whose edges are all shorter than a step add
-    nothing to their own corners and are skipped. A slab query is O(log f + t + k) for t candidate triangles and k samples; memory
+    away. Without layers a triangle is steep when |grad z| >= 2 z_step / xy_step (consecutive
+    level lines at most xy_step / 2 apart in xy); triangles whose edges are all shorter than a
+    step add nothing to their own corners and are skipped. With layers see `_init_layered`. A slab query is O(log f + t + k) for t candidate triangles and k samples; memory
     is O(k), made in batches of at most a few million samples.
 
     Examples
@@ -94,6 +104,9 @@ class MeshSource:
     >>> pts = src.points_in(1.0, 2.0)
     >>> sorted(set(pts[:, 2].tolist()))
     [1.0]
+    >>> grid = MeshSource(tri, np.array([[0, 1, 2]]), xy_step_mm=1.0, z_step_mm=0.25, layers=(0.0, 1.0, 0.5))
+    >>> sorted(set(grid.points_in(0.75, 2.25)[:, 2].tolist()))  # layer 1: its two boundaries' lines
+    [1.0, 2.0]
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, xy_step_mm: float, z_step_mm: float, *,
@@ -116,7 +129,7 @@ class MeshSource:
         self.reuse_previous_slab = bool(reuse_previous_slab)
         self._tail = None  # (z_from, z_to, (k, 3) points with z in [z_from, z_to)) of the last slab
         self._chunk = None  # with layers: (z_from, z_to, (k, 3) points with z in [z_from, z_to), their z)
-        self._chunk_layers = 4  # layers in the next chunk
+        self._chunk_layers = 1  # layers in the next chunk
         order = np.argsort(vertices[:, 2])  # any order among equal z will do
         self._vertices = vertices[order]  # (v, 3) ascending z, for the vertices of a slab
         self._vz = self._vertices[:, 2]
@@ -302,40 +315,24 @@ class MeshSource:
             self._single = np.asarray(single, dtype=bool)[order]
             dz, o, s = self._layers[1], self._layers[2], self.xy_step_mm
             inv_g = np.asarray(inv_g, dtype=np.float64)[order]
-            rises = (self._level_zmax - self._level_zmin, self._mid_z - self._level_zmin, self._level_zmax - self._mid_z)
-            lengths = [np.hypot(d[0], d[1]) for d in (self._long_d, self._lower_d, self._upper_d)]
-            # The cut through the middle corner, the widest line; lines average about half of it.
-            to_mid = (self._mid_z - self._level_zmin) * self._inv_long
-            width = np.hypot(*(self._mid_xy[a] - self._low_xy[a] - to_mid * self._long_d[a] for a in range(2)))
-            margin = 1 - 1e-9  # when in doubt, sample
-
-            def plan(m):
-                """(cost estimate, line spacing, edge divisions per edge) with m lines per layer."""
-                gap = dz / m  # (t,) mm between lines
-                face = np.minimum(0.5 * o, gap)
-                spacing = s - np.maximum(0.5 * gap, face) * inv_g  # (t,) mm, s - reach >= s / 2
-                cost = (rises[0] / gap + 1) * (0.5 * width / (2 * spacing) + 1.5)
-                divisions = []
-                for length, rise in zip(lengths, rises):
-                    n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
-                    sparse = ((gap * (rise * inv_g + length) > 2 * s * rise * margin)
-                              | (face * length > s * rise * margin))
-                    n = np.where(sparse & (n >= 2) & ~self._single, n, 0.0)
-                    cost = cost + np.maximum(n - 1, 0)
-                    divisions.append(n)
-                return cost, 2 * spacing, divisions
-
-            # More lines than the fewest allowed (m0 = ceil(dz / (g s))) can cost less: they come
-            # closer in xy, so lines' ends along the edges too, and fewer edges need points of
-            # their own. Each triangle takes the cheapest of m0, 2 m0, 3 m0 by an estimate.
-            m0 = np.asarray(per_layer, dtype=np.float64)[order]
-            plans = [plan(m0 * k) for k in (1, 2, 3)]
-            best = np.argmin(np.stack([p[0] for p in plans]), axis=0)  # (t,)
-            pick = [best == k for k in range(3)]
-            self._per_layer = np.select(pick, [m0 * k for k in (1, 2, 3)])  # (t,) m
-            self._line_step = np.select(pick, [p[1] for p in plans])
+            gap = dz / self._per_layer  # (t,) mm between lines
+            face = np.minimum(0.5 * o, gap)
+            spacing = s - np.maximum(0.5 * gap, face) * inv_g  # (t,) mm, s - reach >= s / 2
+            self._line_step = 2 * spacing
             # Per edge (low-high, low-middle, middle-high): divisions of its own points, 0 for none.
-            self._edge_n = [np.select(pick, [p[2][e] for p in plans]) for e in range(3)]
+            # (More lines per layer than m0 would spare some edges their points, as lines' ends come
+            # closer; choosing per triangle saved 5 % of the dragon's samples and cost as much
+            # build time as it saved in the slabs.)
+            self._edge_n = []
+            margin = 1 - 1e-9  # when in doubt, sample
+            for d, rise in ((self._long_d, self._level_zmax - self._level_zmin),
+                            (self._lower_d, self._mid_z - self._level_zmin),
+                            (self._upper_d, self._level_zmax - self._mid_z)):
+                length = np.hypot(d[0], d[1])
+                n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
+                sparse = ((gap * (rise * inv_g + length) > 2 * s * rise * margin)
+                          | (face * length > s * rise * margin))
+                self._edge_n.append(np.where(sparse & (n >= 2) & ~self._single, n, 0.0))
 
     def __len__(self) -> int:
         return len(self._vertices)
@@ -387,8 +384,9 @@ class MeshSource:
         With layers, the slab's points are cut from a chunk of several layers made at once
         and kept until a query leaves it (the next chunk keeps its part above the query's
         floor): the per-triangle work of a slab is mostly numpy calls on short arrays, so
-        a few layers at a time cost about what one did. A chunk holds about a million points
-        (1 to 16 layers), never the whole model.
+        a few layers at a time cost about what one did. Going up, each chunk is twice as tall
+        as the last, up to about a million points (at most 16 layers), never the whole model;
+        a query elsewhere (a later pass re-reading a layer) makes only its slab.
 
         With layers, the guarantees are, for the slabs [z0 + i dz - o / 2, z0 + (i + 1) dz + o / 2)
         and bands [z0 + b dz - o / 2, z0 + b dz + o / 2) of that grid (faces as LayerGrid
@@ -397,11 +395,12 @@ class MeshSource:
         1. every vertex with z in the slab is returned;
         2. every band and every slab holds a sample of each triangle reaching it (a corner,
            or a point of the triangle's cut at a layer boundary);
-        3. every point of a triangle in a slab has a sample of that slab within xy_step in
-           xy (its z may differ by up to a layer), proved for the steep and small triangles
-           (`_init_layered`, `_init_levels`); the shallow ones keep the grid of (xy_step,
-           z_step) steps, whose cells put a sample within xy_step of every point at least a
-           cell's height inside the slab (brute-force tests found no exception at the faces);
+        3. every point of a steep or small triangle in a slab has a sample of that slab within
+           xy_step in xy (its z may differ by up to a layer; proofs in `_init_layered` and
+           `_init_levels`). Shallow triangles (|grad z| < o / xy_step) keep the grid of
+           (xy_step, z_step) steps of the source without layers: within xy_step inside the
+           slab, but next to its faces a grid cell may hold the slab's only sample at its far
+           corner (1.05 xy_step is the worst the brute-force tests found);
         4. the samples are fixed points of the surface, so slabs see exactly the points of a
            fixed set with z in [z_lo, z_hi), whatever the query order or reuse.
         """
@@ -425,15 +424,19 @@ class MeshSource:
         """[z_lo, z_hi) cut from the current chunk, made or extended first if it does not hold it."""
         chunk = self._chunk
         if chunk is None or not (chunk[0] <= z_lo and z_hi <= chunk[1]):
-            top = max(z_hi, z_lo + self._chunk_layers * self._layers[1])
-            if chunk is not None and chunk[0] <= z_lo < chunk[1] < top:
-                kept = np.compress(chunk[3] >= z_lo, chunk[2], axis=0)  # (k1, 3) already made
+            if chunk is not None and chunk[0] <= z_lo < chunk[1] < z_hi:
+                # Going up through the layers: a chunk twice as tall as the last (up to about
+                # _CHUNK_POINTS / 4 points, 16 layers), keeping what is made already.
+                top = max(z_hi, z_lo + self._chunk_layers * self._layers[1])
+                kept = np.compress(chunk[3] >= z_lo, chunk[2], axis=0)  # (k1, 3)
                 points = np.concatenate([kept, self._compute(chunk[1], top)])
-            else:
+                per_layer = len(points) / max((top - z_lo) / self._layers[1], 1.0)
+                cap = min(16, max(1, (_CHUNK_POINTS // 4) / max(per_layer, 1.0)))
+                self._chunk_layers = int(min(2 * self._chunk_layers, cap))
+            else:  # a jump (the first query, or a later pass re-reading a few layers): the slab only
+                top = z_hi
                 points = self._compute(z_lo, top)
-            # The next chunk's height from this one's density: about _CHUNK_POINTS / 4 points.
-            per_layer = len(points) / max((top - z_lo) / self._layers[1], 1.0)
-            self._chunk_layers = int(min(16, max(1, (_CHUNK_POINTS // 4) / max(per_layer, 1.0))))
+                self._chunk_layers = 1
             chunk = self._chunk = (z_lo, top, points, np.ascontiguousarray(points[:, 2]))
         z = chunk[3]
         return np.compress((z >= z_lo) & (z < z_hi), chunk[2], axis=0)  # a copy: the caller may write to it
