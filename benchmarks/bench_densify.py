@@ -143,7 +143,8 @@ def compare_layers(v, faces, settings, repeats: int, reference: float = 0.0) -> 
                 best[name] = (min(old[0], build), min(old[1], slabs), samples)
         print(f"  dz {dz} r {r} o {o} ({grid.n_layers} layers):")
         for name, (build, slabs, samples) in best.items():
-            print(f"    {name:7s} build {build:6.3f}  slabs {slabs:6.3f}  total {build + slabs:6.3f}  samples {samples:,}")
+            print(f"    {name:7s} build {build:6.3f}  slabs {slabs:6.3f}  total {build + slabs:6.3f}  "
+                  f"samples {samples:,}")
         (b0, s0, n0), (b1, s1, n1) = best["without"], best["with"]
         print(f"    with / without: build x{b1 / b0:.2f}, slabs x{s1 / s0:.2f}, total x{(b1 + s1) / (b0 + s0):.2f}, "
               f"samples x{n1 / n0:.3f}")

@@ -250,7 +250,8 @@ _GRIDS = [(0.4, 0.2, 0.1), (1.0, 3.3, 0.5), (0.4, 0.3, 0.05), (0.05, 0.05, 0.025
 def _cross_section(tri, z):
     """(2, 3) the ends of the triangle's cut at height z, or None."""
     ends = [tri[a] + (z - tri[a, 2]) / (tri[b, 2] - tri[a, 2]) * (tri[b] - tri[a])
-            for a, b in ((0, 1), (1, 2), (2, 0)) if tri[a, 2] != tri[b, 2] and min(tri[a, 2], tri[b, 2]) <= z <= max(tri[a, 2], tri[b, 2])]
+            for a, b in ((0, 1), (1, 2), (2, 0))
+            if tri[a, 2] != tri[b, 2] and min(tri[a, 2], tri[b, 2]) <= z <= max(tri[a, 2], tri[b, 2])]
     return np.array(ends[:2]) if len(ends) >= 2 else None
 
 
@@ -317,7 +318,8 @@ def _shallow_sliver(rng):
     d = np.array([*rng.normal(size=2), 0.0])
     b = a + d / np.linalg.norm(d) * rng.uniform(1, 5) + [0, 0, rng.uniform(-0.1, 0.1)]
     e = np.array([*rng.normal(size=2), 0.0])
-    return np.array([a, b, (a + b) / 2 + e / np.linalg.norm(e) * rng.uniform(0.01, 0.4) + [0, 0, rng.uniform(-0.1, 0.1)]])
+    c = (a + b) / 2 + e / np.linalg.norm(e) * rng.uniform(0.01, 0.4) + [0, 0, rng.uniform(-0.1, 0.1)]
+    return np.array([a, b, c])
 
 
 def _shape(kind, rng):
@@ -340,7 +342,8 @@ def _shape(kind, rng):
     return tri
 
 
-@pytest.mark.parametrize("kind", ["any", "sliver", "flat", "vertical", "wall", "tiny", "level_sliver", "shallow_sliver"])
+@pytest.mark.parametrize("kind", ["any", "sliver", "flat", "vertical", "wall", "tiny", "level_sliver",
+                                  "shallow_sliver"])
 def test_layered_triangles_hold_every_band_and_cover_every_slab(kind):
     rng = np.random.default_rng(sum(map(ord, kind)))
     for r, dz, o in _GRIDS[:3]:

@@ -10,8 +10,9 @@ whole densified model.
 
 Given the layer grid (`layers=`), the z spacing is no longer needed: the rasteriser only uses
 each sample's xy cell and whether it lies in an overlap band, so steep triangles are sampled on
-the layer boundaries (the middle of each band) plus just enough lines between them, small
-triangles by one point per boundary, and most of the dragon's 8.7 M level samples go.
+the layer boundaries (the middle of each band) plus just enough lines between them (and
+edge points where those lines' ends are too far apart), small triangles by one point per
+boundary or none: the dragon at 0.2 / 0.4 / 0.1 mm needs 8.2 M samples instead of 14.9 M.
 """
 
 from __future__ import annotations
@@ -94,8 +95,9 @@ class MeshSource:
     maximum of their highest z, so the triangles crossing a slab are one binary search
     away. Without layers a triangle is steep when |grad z| >= 2 z_step / xy_step (consecutive
     level lines at most xy_step / 2 apart in xy); triangles whose edges are all shorter than a
-    step add nothing to their own corners and are skipped. With layers see `_init_layered`. A slab query is O(log f + t + k) for t candidate triangles and k samples; memory
-    is O(k), made in batches of at most a few million samples.
+    step add nothing to their own corners and are skipped. With layers see `_init_layered`.
+    A slab query is O(log f + t + k) for t candidate triangles and k samples; memory is O(k),
+    made in batches of at most a few million samples (with layers, chunks of about a million).
 
     Examples
     --------
@@ -117,7 +119,8 @@ class MeshSource:
         if layers is not None:
             z0, dz, o = (float(x) for x in layers)
             if not (math.isfinite(z0) and math.isfinite(dz) and 0 < o < dz):
-                raise ValueError(f"layers must be (z0, layer height, overlap) with 0 < overlap < layer height, got {layers}")
+                raise ValueError(f"layers must be (z0, layer height, overlap) with 0 < overlap < layer height, "
+                                 f"got {layers}")
             if z_step_mm > 0.5 * o * (1 + 1e-12):  # the grid-sampled triangles' band guarantee needs it
                 raise ValueError(f"with layers, z_step_mm ({z_step_mm}) must be at most overlap / 2 ({0.5 * o})")
             self._layers = (z0, dz, o)
@@ -277,7 +280,6 @@ class MeshSource:
         the choice of m and g >= o / s. The edge points are fixed (n equal divisions of the
         whole edge), so slabs share them like everything else.
         """
-
         z0, z1, z2 = cz[:, 0], cz[:, 1], cz[:, 2]
         # First lowest and last highest corner: always two different corners (all equal: 0, 2).
         low = np.where(z0 <= z1, np.where(z0 <= z2, 0, 2), np.where(z1 <= z2, 1, 2))
@@ -518,6 +520,10 @@ class MeshSource:
 
     def _level_samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
         """Samples of steep triangles on the level lines z = k * z_step inside [z_lo, z_hi).
+
+        With layers the levels are z0 + (b + j / m) dz instead (m per triangle), the lines'
+        points 2 (xy_step - reach) apart (`_init_levels`), and a small triangle's line is one
+        point, its end on the low-high edge.
 
         The levels are global (k * z_step), so adjacent and overlapping slabs see the same
         lines and every overlap band of width >= z_step holds one. Each line is the segment
