@@ -495,7 +495,7 @@ def test_layered_and_plain_miss_about_as_many_crossed_cells():
     missed = []
     for layers in (None, (grid.z0, dz, o)):
         got = cells(MeshSource(v, f, r / 2, o / 2, layers=layers))
-        assert all(g <= t for g, t in zip(got, truth))  # samples are on the surface: no cell made up
+        assert all(g <= t for g, t in zip(got, truth))  # every cell it finds, the denser source finds too
         missed.append(sum(len(t - g) for g, t in zip(got, truth)))
     total = sum(map(len, truth))
     assert 0 < missed[0] < 0.1 * total and abs(missed[1] - missed[0]) <= 0.02 * total, (missed, total)
