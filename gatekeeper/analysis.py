@@ -153,7 +153,7 @@ def analyze_model(
     grid = LayerGrid.covering(bounds, resolution.xy_mm, resolution.layer_height_mm, resolution.overlap_mm)
 
     t_topo = time.perf_counter()  # the analysis time includes building the densified source and containment
-    source, inside, inside_method = _make_source(placed, resolution)
+    source, inside, inside_method = _make_source(placed, resolution, grid)
     topology = run_topology(source, grid, inside=inside, homology=homology, persistence=persistence,
                             progress=progress)
     t_analysis = time.perf_counter() - t_topo
@@ -416,8 +416,8 @@ def _check_grid_size(bounds_mm: np.ndarray, resolution: Resolution, path: str | 
         )
 
 
-def _make_source(model: "LoadedModel", resolution: Resolution):
-    """(source, inside callable or None, inside_method) for a placed model."""
+def _make_source(model: "LoadedModel", resolution: Resolution, grid=None):
+    """(source, inside callable or None, inside_method) for a placed model; `grid` the LayerGrid it is read on."""
     if not model.is_mesh:
         from gatekeeper.topology.source import PointCloudSource
 
@@ -426,9 +426,13 @@ def _make_source(model: "LoadedModel", resolution: Resolution):
     from gatekeeper.models.densify import MeshSource
 
     # r/2 in xy and o/2 in z: every xy cell a triangle crosses and every overlap band holds a
-    # sample, so the raster has no false gaps and adjacent layers always share points.
+    # sample, so the raster has no false gaps and adjacent layers always share points. Told the
+    # layer grid, the source needs no z spacing for the bands: a sample at each layer boundary
+    # (the middle of its band) does it, with about half the samples (8.2 M instead of 14.9 M on
+    # the dragon at 0.2 / 0.4 mm, 106 M instead of 183 M at 0.05 mm).
+    layers = None if grid is None else (grid.z0, grid.layer_height_mm, grid.overlap_mm)
     source = MeshSource(model.vertices, model.faces, xy_step_mm=resolution.xy_mm / 2,
-                        z_step_mm=resolution.overlap_mm / 2)
+                        z_step_mm=resolution.overlap_mm / 2, layers=layers)
     containment = MeshContainment(model.vertices, model.faces)
     return source, containment.inside_mask, "mesh"
 

@@ -538,3 +538,28 @@ def test_dragon_layered_at_paper_settings(dragon_path):
         a, b = getattr(plain, summary), getattr(layered, summary)
         assert (a.bodies, a.cycles, a.islands) == (b.bodies, b.cycles, b.islands)
     assert plain.empty.watertight is layered.empty.watertight is True
+
+
+@pytest.mark.parametrize("r, dz, o", [(1.0, 1.0, 0.5), (0.5, 0.3, 0.15), (0.4, 0.2, 0.1), (0.25, 0.25, 0.1)])
+@pytest.mark.parametrize("offset", [0.0, 0.1])
+def test_layered_walls_on_cell_boundaries_leave_no_gap(r, dz, o, offset):
+    """A box whose faces lie on cell boundaries (points along its walls land on cell edges, where
+    rounding picks the cell): every layer's wall ring must close, or inside air leaks out. Line
+    points 2 (s - reach) apart, up to r, let rounding skip a cell here (a 20 mm box at 1 mm
+    cells leaked at layer 6); at most s = r / 2 apart they cannot."""
+    import trimesh
+
+    from gatekeeper.topology.empty_space import label_air
+
+    box = trimesh.creation.box((20.0, 20.0, 10.0))
+    v = np.asarray(box.vertices) - np.asarray(box.vertices).min(axis=0) + [offset, offset, 0.0]
+    f = np.asarray(box.faces)
+    grid = LayerGrid.covering(np.array([[0.0, 0.0, 0.0], v.max(axis=0)]), r, dz, o)
+    src = MeshSource(v, f, xy_step_mm=r / 2, z_step_mm=o / 2, layers=(grid.z0, dz, o))
+    walls = [i for i in range(grid.n_layers) if grid.slab(i)[0] > 0 and grid.slab(i)[1] <= 10.0]
+    assert len(walls) >= grid.n_layers - 4
+    for i in walls:  # the layers of walls only (their slabs hold no part of the top or bottom face)
+        raster = rasterise_layer(src.points_in(*grid.slab(i)), grid, i)
+        _, n_air = label_air(raster.filled)
+        assert n_air >= 2, f"layer {i}: the wall ring is open"
+    assert run_topology(src, grid, inside=MeshContainment(v, f).inside_mask).empty.watertight is True

@@ -271,8 +271,10 @@ class MeshSource:
         an edge within reach = max(gap / 2, face) / g in xy, where face = min(o / 2, gap) is
         the most the slab's floor lies below its lowest line (its ceiling above its highest):
         between two lines take the shorter way, next to a face the way into the slab. So the
-        points of each line are placed 2 (s - reach) apart (every point of the line within
-        s - reach of one), and an edge whose lines' ends leave a point of it further than that
+        points of each line are placed min(2 (s - reach), s) apart (every point of the line within
+        s - reach of one; and never more than s apart, because the raster needs more than
+        nearness: a wall along cell edges sampled up to 2 s = r apart let rounding skip a cell,
+        and a 20 mm box leaked at 1 mm cells), and an edge whose lines' ends leave a point of it further than that
         from a sample of the slab gets points s - reach apart of its own: an edge of xy length
         L and rise h meets consecutive lines L gap / h apart, so a point met on it between two
         lines is within (gap / g + L gap / h) / 2 of p's nearest line end, and next to a face
@@ -320,7 +322,7 @@ class MeshSource:
             gap = dz / self._per_layer  # (t,) mm between lines
             face = np.minimum(0.5 * o, gap)
             spacing = s - np.maximum(0.5 * gap, face) * inv_g  # (t,) mm, s - reach >= s / 2
-            self._line_step = 2 * spacing
+            self._line_step = np.minimum(2 * spacing, s)
             # Per edge (low-high, low-middle, middle-high): divisions of its own points, 0 for none.
             # (More lines per layer than m0 would spare some edges their points, as lines' ends come
             # closer; choosing per triangle saved 5 % of the dragon's samples and cost as much
@@ -522,7 +524,7 @@ class MeshSource:
         """Samples of steep triangles on the level lines z = k * z_step inside [z_lo, z_hi).
 
         With layers the levels are z0 + (b + j / m) dz instead (m per triangle), the lines'
-        points 2 (xy_step - reach) apart (`_init_levels`), and a small triangle's line is one
+        points min(2 (xy_step - reach), xy_step) apart (`_init_levels`), and a small triangle's line is one
         point, its end on the low-high edge.
 
         The levels are global (k * z_step), so adjacent and overlapping slabs see the same
