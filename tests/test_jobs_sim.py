@@ -130,6 +130,18 @@ def test_release_sd_uploads_verifies_and_starts_the_analysed_file(sim, gcode_fil
     assert sent == ["M28 SQUARE.GCO", "M29", "M23 SQUARE.GCO", "M24"]
 
 
+def _lose_line_three(printer):
+    written = printer.sd.write_line
+    seen = []
+
+    def flaky_card(command):  # a card that loses one line of the upload
+        seen.append(command)
+        if len(seen) != 3:
+            written(command)
+
+    printer.sd.write_line = flaky_card
+
+
 def test_release_sd_refuses_a_name_that_exists_and_never_starts_a_damaged_upload(sim, gcode_file):
     link, printer, card = sim
     (card / "OLD.GCO").write_text("G28\n")
@@ -138,15 +150,7 @@ def test_release_sd_refuses_a_name_that_exists_and_never_starts_a_damaged_upload
         release_sd(link, gcode_file, "OLD.GCO")
     assert printer.executed[start:] == ["M20"]  # looked, wrote nothing
 
-    written = printer.sd.write_line
-    lines_seen = []
-
-    def flaky_card(command):  # a card that loses one line of the upload
-        lines_seen.append(command)
-        if len(lines_seen) != 3:
-            written(command)
-
-    printer.sd.write_line = flaky_card
+    _lose_line_three(printer)
     start = len(printer.executed)
     with pytest.raises(PrinterError, match=r"SQUARE.GCO on the SD card holds \d+ bytes.*not started"):
         release_sd(link, gcode_file, "SQUARE.GCO")
@@ -174,3 +178,38 @@ def test_make_safe_needs_no_homing(sim):
     done = make_safe(link)
     assert printer.executed[start:] == done == ["M104 S0", "M140 S0", "M107", "G91", "G1 Z10 F600", "G90", "M84"]
     assert not any(c.startswith(("G28", "G29")) for c in printer.executed[start:])
+
+
+def test_a_damaged_upload_is_deleted_from_the_card(sim, gcode_file):
+    """Left on the card, a truncated upload could be picked on the printer's screen and printed."""
+    link, printer, card = sim
+    _lose_line_three(printer)
+    with pytest.raises(PrinterError, match=r"holds \d+ bytes.*not started; the damaged file was deleted"):
+        release_sd(link, gcode_file, "SQUARE.GCO")
+    assert not (card / "SQUARE.GCO").exists() and "SQUARE.GCO" not in list_sd(link)
+    assert "M30 SQUARE.GCO" in printer.executed and "M24" not in printer.executed
+
+
+@pytest.mark.parametrize("fault, error, deleted", [("reset_at", "PrinterReset", True),
+                                                   ("disconnect_at", "PrinterDisconnected", False)])
+def test_an_upload_cut_by_a_fault_keeps_its_error_and_says_what_became_of_the_file(tmp_path, fault, error, deleted):
+    import gatekeeper.printer.link as link_module
+
+    name = f"jobs-cut-{fault}"
+    card = tmp_path / "sd"
+    card.mkdir()
+    gcode = tmp_path / "long.gcode"
+    gcode.write_text("".join(f"G1 X{i % 50} Y{i % 37} F3000\n" for i in range(300)))
+    link = PrinterLink.open(f"sim://{name}?identity=marlin&clock=1000000&sd={card}&faults={fault}:120",
+                            timeout_s=0.5, quiet_s=0.2)
+    try:
+        with pytest.raises(getattr(link_module, error)) as caught:
+            release_sd(link, gcode, "LONG.GCO")
+    finally:
+        link.close()
+        forget_printer(name)
+    if deleted:  # the board came back: the partial file is gone
+        assert "the damaged file was deleted" in str(caught.value)
+        assert not (card / "LONG.GCO").exists()
+    else:  # the link is gone: the error says so and what to do
+        assert "could not be deleted" in str(caught.value) and "do not print it" in str(caught.value)

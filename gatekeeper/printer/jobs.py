@@ -252,7 +252,8 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
     Steps: M20 (the name must be free: an old file of that name could not be told from the
     upload), M28 NAME, the file's commands (written, not executed), M29, M20 (the name must
     be listed, with the size the firmware wrote when it reports one), M23 NAME (the size it
-    opens must match), M24. Any mismatch stops before M24.
+    opens must match), M24. Any mismatch stops before M24, and the damaged file is deleted
+    (M30 NAME) when the link still works; the error says whether it was.
 
     Raises
     ------
@@ -278,6 +279,20 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
     if not any("Writing to file" in line for line in opened):
         raise PrinterError(f"the SD card refused {sd_name}: {_first_text(opened)}")
     try:
+        _upload_and_start(link, commands, sd_name, expected_sizes, progress)
+    except PrinterError as exc:
+        # A damaged upload must not stay on the card: someone could pick it on the printer's
+        # screen and print a truncated job. Deleting it needs a working link; the error says
+        # which it was, and keeps its type (a disconnect is still a disconnect to the daemon).
+        exc.problem = f"{exc.problem}; {_delete_damaged(link, sd_name)}"
+        exc.args = (exc.problem if exc.path is None else f"{exc.path}: {exc.problem}",)
+        raise
+
+
+def _upload_and_start(link: "PrinterLink", commands: list[str], sd_name: str, expected_sizes: set[int],
+                      progress) -> None:
+    """release_sd after M28 was accepted: the lines, M29, the checks, M23 and M24."""
+    try:
         link.stream(commands, total=len(commands), progress=progress)
     finally:
         # Close the file even when the upload failed, so the printer leaves write mode.
@@ -299,6 +314,17 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
     if opened_size is not None and opened_size not in expected_sizes:
         raise PrinterError(f"{sd_name} opened with {opened_size} bytes, not the {min(expected_sizes)} uploaded; not started")
     link.command("M24")
+
+
+def _delete_damaged(link: "PrinterLink", sd_name: str) -> str:
+    """Try M30 on a damaged upload; returns what happened, as the end of a sentence."""
+    try:
+        answer = link.command(f"M30 {sd_name}")
+    except (PrinterError, OSError) as exc:  # the link is gone: the file stays until someone deletes it
+        return f"it could not be deleted ({' '.join(str(exc).split())}): delete {sd_name} on the printer, do not print it"
+    if any("File deleted" in line for line in answer):
+        return "the damaged file was deleted from the SD card"
+    return f"deleting it failed ({_first_text(answer)}): delete {sd_name} on the printer, do not print it"
 
 
 def hold_notice(link: "PrinterLink", job_name: str, *, width: int = LCD_WIDTH) -> str:
