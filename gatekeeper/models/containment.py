@@ -29,9 +29,13 @@ class MeshContainment:
     -----
     Construction is O(f log f) (triangles sorted by their lowest z with a running maximum of
     their highest z, so the triangles cut by a plane are one binary search away). A query is
-    O(t + s * rows_crossed + cells * log s) for t triangles cut and s segments: every segment
-    is expanded into the rows (and columns) it crosses, and each cell counts the crossings
-    before it with one searchsorted.
+    O(t + s * rows_crossed + cells) for t triangles cut and s segments: every segment is
+    expanded into the rows (and columns) it crosses, each crossing finds the first cell after
+    it arithmetically on an evenly spaced grid (binary search otherwise), and the cells' parity
+    is a prefix xor over the layer as a bit string, 64 cells per word operation, then one
+    unpack to bools (the cells term). On the dragon (871k faces) at 0.4 mm cells a query is
+    ~0.25 ms, 2.5x less than with searchsorted and a per-row xor accumulate; at 0.05 mm
+    cells (3.6 M) ~1 ms, 10x less.
 
     When every row crosses the outline an even number of times (a closed slice, the usual
     case) the row parity is the answer and the columns are not computed.
@@ -80,29 +84,37 @@ class MeshContainment:
             when z > z_mm, so a plane through a vertex cuts each neighbouring triangle once
             and the outline stays closed; triangles lying in the plane are left out.
         """
+        ends = self._cut(z_mm)  # (2, 2, s): coordinate, end, segment
+        return np.ascontiguousarray(ends.transpose(2, 1, 0))
+
+    def _cut(self, z_mm: float) -> np.ndarray:
+        """segments(z_mm) laid out as ends[coordinate, end], shape (2, 2, s), mm.
+
+        Contiguous per coordinate and end, so the ray counts work on 1-D runs of numbers.
+        """
         hi = int(np.searchsorted(self._zmin, z_mm, side="right"))  # zmin <= z
         lo = int(np.searchsorted(self._zmax_running, z_mm, side="right"))  # first possible zmax > z
         if hi <= lo:
-            return np.zeros((0, 2, 2))
+            return np.zeros((2, 2, 0))
         ids = np.compress(self._zmax[lo:hi] > z_mm, self._faces_by_zmin[lo:hi], axis=0)  # (t, 3) straddling
         vx, vy, vz = self._columns
-        above = vz[ids] > z_mm  # (t, 3)
         # Exactly two of the three edges join an above corner to a not-above one: for each
-        # triangle take its lone corner (the one on its own side) and its two edges.
-        lone_above = above.sum(axis=1) == 1
-        lone = np.where(lone_above, np.argmax(above, axis=1), np.argmax(~above, axis=1))  # (t,)
-        rows = np.arange(len(ids))
-        p = ids[rows, lone]  # (t,) vertex ids
-        q1 = ids[rows, (lone + 1) % 3]
-        q2 = ids[rows, (lone + 2) % 3]
-        out = np.empty((len(ids), 2, 2))
-        pz, px, py = vz[p], vx[p], vy[p]
-        for end, q in enumerate((q1, q2)):
-            t = (z_mm - pz) / (vz[q] - pz)  # q and p are on opposite sides: no 0/0
-            qx, qy = vx[q], vy[q]
-            out[:, end, 0] = px + t * (qx - px)
-            out[:, end, 1] = py + t * (qy - py)
-        return out
+        # triangle take its lone corner (the one on its own side) and its two edges. The
+        # above-pattern as a 3-bit code picks the corner order [lone, lone + 1, lone + 2] from
+        # a table (instead of a sum, two argmaxes and a where), as flat indices into ids that
+        # come out transposed, (3, t), so p, q1, q2 are contiguous rows.
+        code = (vz[ids] > z_mm).view(np.uint8) @ _CODE_WEIGHTS  # (t,) in 1..6
+        corner = np.take(_LONE_FIRST_T, code, axis=1)  # (3, t) corner column per triangle
+        corner += np.arange(0, 3 * len(ids), 3)
+        vertex = np.take(ids, corner)  # (3, t) vertex ids: p, q1, q2
+        pz, qz = vz[vertex[0]], vz[vertex[1:]]  # (t,), (2, t)
+        t = (z_mm - pz) / (qz - pz)  # (2, t); q and p are on opposite sides: no 0/0
+        ends = np.empty((2, 2, len(ids)))
+        for axis, column in enumerate((vx, vy)):
+            # Both ends at once, the same operations per number as one end at a time.
+            pc = column[vertex[0]]
+            ends[axis] = pc + t * (column[vertex[1:]] - pc)
+        return ends
 
     def inside_mask(self, z_mm: float, xs_mm: np.ndarray, ys_mm: np.ndarray) -> np.ndarray:
         """Whether each cell centre (xs[j], ys[i]) at height z_mm is inside the mesh.
@@ -123,27 +135,75 @@ class MeshContainment:
         ys = np.asarray(ys_mm, dtype=np.float64)
         if len(xs) == 0 or len(ys) == 0:
             return np.zeros((len(ys), len(xs)), dtype=bool)
-        seg = self.segments(z_mm)
-        if len(seg) == 0:
+        ends = self._cut(z_mm)
+        if ends.shape[2] == 0:
             return np.zeros((len(ys), len(xs)), dtype=bool)
         # Rays along x (per row y) and along y (per column x): the same count with axes swapped.
-        left, right = _ray_votes(seg, lines=ys, cells=xs, along=0)  # (ny, nx) each
-        if not (left ^ right).any():
+        left, odd_row = _ray_votes(ends, lines=ys, cells=xs, along=0)  # (ny, nx), (ny,)
+        if not odd_row.any():
             # Every row crossed the outline an even number of times: no gap lies across a
             # row, so the row parity is exact and the columns cannot change the vote.
             return left
-        down, up = _ray_votes(seg, lines=xs, cells=ys, along=1)  # (nx, ny) each
+        right = left ^ odd_row[:, None]
+        down, odd_column = _ray_votes(ends, lines=xs, cells=ys, along=1)  # (nx, ny), (nx,)
+        up = down ^ odd_column[:, None]
         votes = left.astype(np.int8) + right + down.T + up.T
         return votes >= 2
 
 
-def _ray_votes(seg: np.ndarray, lines: np.ndarray, cells: np.ndarray, along: int) -> tuple[np.ndarray, np.ndarray]:
-    """Odd crossings on the low side and on the high side, for cells on lines of constant coordinate.
+# Corner order [lone, lone + 1, lone + 2] (mod 3) by the 3-bit above-pattern of a triangle
+# (bit a set when corner a is above): the lone corner is the only above one (codes 1, 2, 4)
+# or the only one not above (6, 5, 3). Codes 0 and 7 do not straddle and never occur.
+_CODE_WEIGHTS = np.array([1, 2, 4], dtype=np.uint8)
+_LONE_FIRST_T = np.array([[(lone + i) % 3 for lone in (0, 0, 1, 2, 2, 1, 0, 0)] for i in range(3)])  # (3, 8)
+
+
+def _count_at_or_below(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """How many grid entries are <= each value: np.searchsorted(grid, values, side="right").
 
     Parameters
     ----------
-    seg : ndarray, shape (s, 2, 2)
-        Segments [[x0, y0], [x1, y1]].
+    grid : ndarray, shape (n,)
+        Ascending positions, mm (cell centres or ray lines; usually evenly spaced).
+    values : ndarray, shape (c,)
+        mm.
+
+    Returns
+    -------
+    ndarray, shape (c,) int in 0..n
+
+    Notes
+    -----
+    On an evenly spaced grid the count is arithmetic, O(c) instead of a binary search per
+    value. The guess is then checked exactly (grid[e - 1] <= v < grid[e], with -inf / +inf
+    beyond the ends), and only the values where it is off (a tie with a centre that the
+    division rounded the wrong way, an uneven grid, NaN) take the binary search, so the
+    result is the searchsorted one on every grid.
+    """
+    n = len(grid)
+    if n < 2 or not grid[-1] > grid[0]:
+        return np.searchsorted(grid, values, side="right")
+    step = (grid[-1] - grid[0]) / (n - 1)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge or infinite values: checked below
+        guess = np.floor((values - grid[0]) / step)
+    guess += 1
+    # fmax / fmin (not clip) send NaN to 0 and keep the cast below free of invalid values.
+    guess = np.fmin(np.fmax(guess, 0.0, out=guess), n, out=guess).astype(np.intp)
+    padded = np.concatenate(([-np.inf], grid, [np.inf]))  # padded[e] = grid[e - 1]
+    right = (padded[guess] <= values) & (values < padded[guess + 1])
+    if not right.all():
+        wrong = np.flatnonzero(~right)
+        guess[wrong] = np.searchsorted(grid, values[wrong], side="right")
+    return guess
+
+
+def _ray_votes(ends: np.ndarray, lines: np.ndarray, cells: np.ndarray, along: int) -> tuple[np.ndarray, np.ndarray]:
+    """Odd crossings on the low side of each cell, and odd lines, for cells on lines of constant coordinate.
+
+    Parameters
+    ----------
+    ends : ndarray, shape (2, 2, s)
+        Segment end points ends[coordinate, end], mm (MeshContainment._cut).
     lines : ndarray, shape (m,)
         The constant coordinate of each ray line (y for rays along x), ascending.
     cells : ndarray, shape (k,)
@@ -153,45 +213,54 @@ def _ray_votes(seg: np.ndarray, lines: np.ndarray, cells: np.ndarray, along: int
 
     Returns
     -------
-    low, high : ndarray, shape (m, k) bool
-        An odd number of crossings before / after each cell.
+    low : ndarray, shape (m, k) bool
+        An odd number of crossings before each cell. After it: ``low ^ odd_line[:, None]``.
+    odd_line : ndarray, shape (m,) bool
+        An odd number of crossings on the whole line (it runs through a gap).
 
     Notes
     -----
     A segment crosses line c when exactly one end has coordinate > c (half-open, so a line
     through a shared end point counts once). Each segment is expanded into the lines it
-    crosses, O(s * lines crossed); each crossing toggles the cells after it, a scanline fill:
-    one sort of the crossings and one running xor over the cells, O(c log c + m * k). On a closed outline every line has an even
-    number of crossings and both sides agree; on a line through a gap the count is odd and
-    the two sides disagree on every cell of it, which is what the vote absorbs.
+    crosses, O(s * lines crossed); each crossing toggles the cells after it on its line, a
+    scanline fill. The fill is done on bits: the layer is one bit string of m * k cells, row
+    after row; a crossing before cell e of line r flips bits r * k + e and (r + 1) * k (a run
+    to the end of its own line, so no line leaks into the next), and a prefix xor over
+    64-bit words gives every cell's parity, O(c + m * k / 64) word operations plus one unpack
+    to bytes. On a closed outline every line has an even number of crossings and both sides
+    agree; on a line through a gap the count is odd and the two sides disagree on every cell
+    of it, which is what the vote absorbs.
     """
     across = 1 - along
     m, k = len(lines), len(cells)
-    a, b = seg[:, 0], seg[:, 1]  # (s, 2)
-    lo_c = np.minimum(a[:, across], b[:, across])
-    hi_c = np.maximum(a[:, across], b[:, across])
+    (a_across, b_across), (a_along, b_along) = ends[across], ends[along]  # (s,) each
+    lo_c = np.minimum(a_across, b_across)
+    hi_c = np.maximum(a_across, b_across)
     # Lines c with lo_c < c <= hi_c are crossed (half-open): an index range per segment.
-    first = np.searchsorted(lines, lo_c, side="right")
-    stop = np.searchsorted(lines, hi_c, side="right")
-    count = np.maximum(stop - first, 0)  # (s,) lines crossed
-    if count.sum() == 0:
-        empty = np.zeros((m, k), dtype=bool)
-        return empty, empty
-    seg_of = np.repeat(np.arange(len(seg)), count)  # (c,) segment of each crossing
+    first, stop = _count_at_or_below(lines, np.concatenate([lo_c, hi_c])).reshape(2, -1)
+    count = stop - first  # (s,) lines crossed (>= 0: lo_c <= hi_c)
+    crossing = np.flatnonzero(count)  # most segments of a slice cross no line: drop them first
+    if len(crossing) == 0:
+        return np.zeros((m, k), dtype=bool), np.zeros(m, dtype=bool)
+    count = count[crossing]
+    seg_of = np.repeat(crossing, count)  # (c,) segment of each crossing
     line_of = np.arange(len(seg_of)) - np.repeat(np.cumsum(count) - count, count) + first[seg_of]
-    pa, pb = a[seg_of], b[seg_of]
-    t = (lines[line_of] - pa[:, across]) / (pb[:, across] - pa[:, across])  # ends differ: no 0/0
-    position = pa[:, along] + t * (pb[:, along] - pa[:, along])  # (c,) where the line is crossed
-    first_cell_after = np.searchsorted(cells, position, side="right")  # (c,) in 0..k
-    # Two crossings at one place cancel: only positions hit an odd number of times toggle,
-    # so a sort of the c crossings replaces a full-size integer histogram.
-    hits = np.sort(line_of * (k + 1) + first_cell_after)
-    boundary = np.flatnonzero(np.diff(hits)) + 1
-    run_starts = np.concatenate([[0], boundary])
-    run_lengths = np.diff(np.concatenate([run_starts, [len(hits)]]))
-    toggles = np.zeros(m * (k + 1), dtype=np.uint8)
-    toggles[hits[run_starts[run_lengths % 2 == 1]]] = 1
-    parity = np.bitwise_xor.accumulate(toggles.reshape(m, k + 1), axis=1)  # (m, k + 1) 0/1
-    low = parity[:, :k].astype(bool)  # (m, k) odd crossings before the cell
-    odd_line = parity[:, k].astype(bool)  # (m,) odd crossings on the whole line (a gap)
-    return low, low ^ odd_line[:, None]
+    pa, pb = a_across[seg_of], b_across[seg_of]
+    t = (lines[line_of] - pa) / (pb - pa)  # ends differ: no 0/0
+    qa = a_along[seg_of]
+    position = qa + t * (b_along[seg_of] - qa)  # (c,) where the line is crossed
+    first_cell_after = _count_at_or_below(cells, position)  # (c,) in 0..k
+    odd_line = (np.bincount(line_of, minlength=m) & 1).astype(bool)  # two crossings cancel
+    # Crossings after the last cell (first_cell_after == k) flip no cell, only odd_line.
+    on_line = first_cell_after < k
+    flip = np.concatenate([(line_of * k + first_cell_after)[on_line], ((line_of + 1) * k)[on_line]])
+    # xor.at, so two crossings before the same cell cancel (no sort of the crossings). The
+    # words are little-endian: bit i of word w is cell 64 w + i, as unpackbits reads them.
+    words = np.zeros((m * k + 1) // 64 + 1, dtype="<u8")  # + 1 bit: the last line's run end
+    np.bitwise_xor.at(words, flip >> 6, np.left_shift(np.uint64(1), (flip & 63).astype(np.uint64)))
+    for shift in (1, 2, 4, 8, 16, 32):  # prefix xor inside each word: bit i = xor of bits 0..i
+        words ^= words << np.uint64(shift)
+    top = words >> np.uint64(63)  # (w,) parity of each word's bits
+    words ^= -(np.bitwise_xor.accumulate(top) ^ top)  # all ones where the words before are odd
+    low = np.unpackbits(words.view(np.uint8), count=m * k, bitorder="little").view(bool).reshape(m, k)
+    return low, odd_line
