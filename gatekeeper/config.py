@@ -33,7 +33,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from gatekeeper.errors import ConfigError
-from gatekeeper.rules import key_lines, line_of
+from gatekeeper.toml_lines import key_lines, line_of
 
 __all__ = [
     "DaemonConfig",

@@ -105,12 +105,17 @@ def list_profiles() -> list[str]:
     return sorted(names)
 
 
-def _format_validation(exc: ValidationError) -> str:
+def _format_validation(exc: ValidationError, text: str = "") -> str:
+    """Each error as "line N, key 'K': problem" (the line when the key is in the text)."""
+    from gatekeeper.toml_lines import key_lines, line_of
+
+    lines = key_lines(text)
     parts = []
     for err in exc.errors():
         key = ".".join(str(x) for x in err["loc"]) or "(file)"
         msg = "unknown key (not a profile field)" if err["type"] == "extra_forbidden" else err["msg"]
-        parts.append(f"key '{key}': {msg}")
+        line = line_of(lines, tuple(str(x) for x in err["loc"][:1]))
+        parts.append(f"{f'line {line}, ' if line is not None else ''}key '{key}': {msg}")
     return "; ".join(parts)
 
 
@@ -131,7 +136,8 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
     ------
     ProfileError
         Unknown name (the message lists the known ones), unreadable file, bad TOML (with its
-        line), or a key that is missing, unknown or out of range (the message names the key).
+        line), or a key that is missing, unknown or out of range (the message names the key
+        and its line).
     """
     text = str(name_or_path)
     if text.endswith(".toml") or os.sep in text or "/" in text:
@@ -144,7 +150,8 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
             known = ", ".join(list_profiles()) or "none"
             raise ProfileError(f"unknown printer profile '{text}' (known: {known})")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProfileError(f"not valid TOML: {exc}", path) from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -153,7 +160,7 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
     try:
         return PrinterProfile.model_validate(data)
     except ValidationError as exc:
-        raise ProfileError(_format_validation(exc), path) from None
+        raise ProfileError(_format_validation(exc, text), path) from None
 
 
 def default_overlap_mm(layer_height_mm: float) -> float:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import fnmatch
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gatekeeper.errors import RulesError
+from gatekeeper.toml_lines import key_lines, line_of
 from gatekeeper.results import AnalysisReport, ComponentInfo, GraphSummary, RuleResult, Verdict
 
 __all__ = [
@@ -304,82 +304,6 @@ def _to_rule(spec: _Spec, origin: str) -> Rule:
 # ----------------------------------------------------------------------------------------
 # Loading, with the line of every key
 # ----------------------------------------------------------------------------------------
-
-_HEADER_AOT = re.compile(r"^\s*\[\[\s*([A-Za-z0-9_\-\"'. ]+?)\s*\]\]")
-_HEADER_TABLE = re.compile(r"^\s*\[\s*([A-Za-z0-9_\-\"'. ]+?)\s*\]")
-_KEY = re.compile(r"^\s*((?:[A-Za-z0-9_\-]+|\"[^\"]*\"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_\-]+|\"[^\"]*\"|'[^']*'))*)\s*=")
-_KEY_PART = re.compile(r"\"[^\"]*\"|'[^']*'|[A-Za-z0-9_\-]+")
-
-
-def _key_parts(dotted: str) -> tuple:
-    """``a . "b.c"`` -> ``("a", "b.c")``: the parts of a dotted TOML key, quotes removed."""
-    return tuple(part.strip("\"'") for part in _KEY_PART.findall(dotted))
-
-
-def key_lines(text: str) -> dict[tuple, int]:
-    """Line numbers (1-based) of the tables and keys of a TOML text.
-
-    tomllib reports no positions for valid documents, so this scans the text: table headers,
-    array-of-table headers (counted, so the third ``[[rule]]`` is ``("rule", 2)``; the first
-    is also ``("rule",)``) and keys at the start of a line; a dotted key or header
-    (``printer.port = 1``, ``[a.b]``) stands under each of its prefixes. Multi-line strings
-    are skipped. O(lines). The daemon config and the rule files both name lines with it.
-
-    Returns
-    -------
-    dict
-        ``("ruleset",) -> 3``, ``("ruleset", "models") -> 4``, ``("rule", 0) -> 7``,
-        ``("rule", 0, "at_most") -> 10``, ``("foo",) -> 1`` for a top-level key.
-
-    Examples
-    --------
-    >>> key_lines('[[rule]]\\nname = "a"\\n[[rule]]\\nat_most = 0\\n')[("rule", 1, "at_most")]
-    4
-    """
-    lines: dict[tuple, int] = {}
-    counts: dict[tuple, int] = {}  # array-of-tables headers seen so far, by name
-    table: tuple = ()
-    in_multiline: str | None = None
-    for number, line in enumerate(text.splitlines(), start=1):
-        if in_multiline:
-            if in_multiline in line:
-                in_multiline = None
-            continue
-        match = _HEADER_AOT.match(line)
-        if match:
-            name = _key_parts(match.group(1))
-            index = counts.get(name, 0)
-            counts[name] = index + 1
-            for end in range(1, len(name) + 1):
-                lines.setdefault(name[:end], number)
-            table = name + (index,)
-            lines.setdefault(table, number)
-            continue
-        match = _HEADER_TABLE.match(line)
-        if match:
-            table = _key_parts(match.group(1))
-            for end in range(1, len(table) + 1):
-                lines.setdefault(table[:end], number)
-            continue
-        match = _KEY.match(line)
-        if match:
-            key = _key_parts(match.group(1))
-            for end in range(1, len(key) + 1):
-                lines.setdefault(table + key[:end], number)
-            rest = line[match.end():]
-            for quote in ('"""', "'''"):
-                if rest.count(quote) % 2 == 1:  # a multi-line string starts here
-                    in_multiline = quote
-    return lines
-
-
-def line_of(lines: dict[tuple, int], loc: tuple) -> int | None:
-    """The line of the deepest known prefix of a key path."""
-    for end in range(len(loc), 0, -1):
-        if loc[:end] in lines:
-            return lines[loc[:end]]
-    return None
-
 
 def _describe(loc: tuple, data: dict) -> str:
     if len(loc) >= 2 and loc[0] == "rule" and isinstance(loc[1], int):

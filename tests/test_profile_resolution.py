@@ -37,25 +37,27 @@ def test_unknown_name_lists_the_known_ones():
     assert "prusa-mk9" in message and "prusa-mk4" in message and "elegoo-mars3" in message
 
 
-@pytest.mark.parametrize("body,key", [
+@pytest.mark.parametrize("body,key,line", [
     ('display_name = "x"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = 0.2\nxy_mm = 0.4\n'
-     'build_volume_mm = [1, 2, 3]\nlayer_hieght_mm = 0.3\n', "layer_hieght_mm"),
+     'build_volume_mm = [1, 2, 3]\nlayer_hieght_mm = 0.3\n', "layer_hieght_mm", 7),
     ('display_name = "x"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = -0.2\nxy_mm = 0.4\n'
-     'build_volume_mm = [1, 2, 3]\n', "layer_height_mm"),
+     'build_volume_mm = [1, 2, 3]\n', "layer_height_mm", 4),
     ('display_name = "x"\ntechnology = "laser"\nfirmware = "marlin"\nlayer_height_mm = 0.2\nxy_mm = 0.4\n'
-     'build_volume_mm = [1, 2, 3]\n', "technology"),
+     'build_volume_mm = [1, 2, 3]\n', "technology", 2),
     ('display_name = "x"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = 0.2\nxy_mm = 0.4\n'
-     'build_volume_mm = [1, 2]\n', "build_volume_mm"),
+     'build_volume_mm = [1, 2]\n', "build_volume_mm", 6),
     ('display_name = "x"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = 0.2\n'
-     'build_volume_mm = [1, 2, 3]\n', "xy_mm"),
+     'build_volume_mm = [1, 2, 3]\n', "xy_mm", None),  # missing: no line to name
 ])
-def test_bad_profiles_name_the_file_and_the_key(tmp_path, body, key):
+def test_bad_profiles_name_the_file_the_line_and_the_key(tmp_path, body, key, line):
     path = tmp_path / "mine.toml"
     path.write_text(body)
     with pytest.raises(ProfileError) as exc_info:
         load_profile(path)
     message = str(exc_info.value)
     assert message.startswith(str(path)) and f"'{key}'" in message and "\n" not in message
+    where = f"line {line}, key '{key}'" if line is not None else f": key '{key}'"
+    assert where in message, message
 
 
 def test_bad_toml_names_the_line(tmp_path):
