@@ -9,7 +9,7 @@ What is timed (every ratio is fast path / baseline, measured here, now, on the s
   2. The hole kernel alone on the dragon's layer images at 0.2 / 0.4 mm: euler_holes against a
      per-pixel Python flood fill of the background, and against Ripser per component.
   3. run_topology on the dragon mesh as `analyze` runs it: gatekeeper.models.densify.MeshSource
-     (points <= r/2 apart in xy, o/2 in z) and MeshContainment as `inside`, at 0.2 / 0.4 mm and,
+     (points <= r/2 apart in xy, told the layer grid) and MeshContainment as `inside`, at 0.2 / 0.4 mm and,
      with --resin, 0.05 / 0.05 mm: CPU seconds of the topology kernels (the run minus the time
      inside the source and the containment: the machine is shared, CPU time is what is ours),
      the process's peak RSS, and what a dense voxel grid of the same stack would need.
@@ -17,6 +17,9 @@ What is timed (every ratio is fast path / baseline, measured here, now, on the s
      and containment): label_air on row runs against ndimage.label over the crop (the code
      before), and air_stats' inside counts per run (one uint16 reduceat) against the running
      count over the whole crop it replaced; CPU seconds, same layers, same run.
+  5. The Mapper graph's summary on the raw vertices at 0.2 / 0.4 mm (41,875 nodes): the columns
+     (MapperGraph.summary, the cyclic GC paused as run_topology pauses it) against the code
+     before (a networkx graph of attribute dicts, then summarise_graph, the GC running).
 """
 
 from __future__ import annotations
@@ -140,7 +143,7 @@ def bench_mesh(vertices: np.ndarray, faces: np.ndarray, dz: float, r: float) -> 
 
     o = min(0.5, dz / 2)
     grid = LayerGrid.covering(np.stack([vertices.min(0), vertices.max(0)]), r, dz, o)
-    src = ClockedSource(MeshSource(vertices, faces, r / 2, o / 2))
+    src = ClockedSource(MeshSource(vertices, faces, r / 2, o / 2, layers=(grid.z0, dz, o)))
     inside = Clocked(MeshContainment(vertices, faces).inside_mask)
     dense_gib = grid.nx * grid.ny * grid.n_layers * 4 / 2 ** 30  # an int32 label volume
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -225,6 +228,29 @@ def bench_air(vertices: np.ndarray, faces: np.ndarray) -> None:
           f"per-run reduceat (now, all of air_stats) {t_new / k * 1e3:.1f} ms/layer: {t_old / t_new:.1f}x; same counts")
 
 
+def bench_graph(vertices: np.ndarray) -> None:
+    from gatekeeper.topology.mapper import summarise_graph
+    from gatekeeper.topology.pipeline import _cyclic_gc_paused
+
+    src = PointCloudSource(vertices)
+    grid = LayerGrid.covering(src.bounds_mm, 0.4, 0.2, 0.1)
+    table = run_topology(src, grid).filled_table
+
+    def columns():
+        with _cyclic_gc_paused():
+            return table.summary()
+
+    best = {"networkx": np.inf, "columns": np.inf}
+    for _ in range(3):  # taking turns, best of 3
+        before, t_before = timed(lambda: summarise_graph(table.to_networkx(), grid))
+        after, t_after = timed(columns)
+        best["networkx"], best["columns"] = min(best["networkx"], t_before), min(best["columns"], t_after)
+    assert before == after, "the two summaries differ"
+    print(f"5. graph summary, raw vertices at 0.2 / 0.4 mm ({after.nodes:,} nodes, {after.edges:,} edges): "
+          f"networkx + summarise_graph {best['networkx']:.3f} s, columns {best['columns']:.3f} s: "
+          f"{best['networkx'] / best['columns']:.1f}x; same summary")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resin", action="store_true",
@@ -241,6 +267,7 @@ def main() -> int:
     print("3. run_topology on the dragon mesh, densified per slab, with its containment")
     bench_mesh(vertices, faces, 0.2, 0.4)
     bench_air(vertices, faces)
+    bench_graph(vertices)
     return 0
 
 
