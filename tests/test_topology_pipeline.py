@@ -234,6 +234,7 @@ def test_empty_graph_splits_outside_and_inside_air():
     assert inner and all(a["inside_model"] for a in inner)
     assert all(a["region"] == 0 for n, a in res.empty_graph.nodes(data=True) if n[1] == 0)
     assert res.empty.nodes == res.empty_graph.number_of_nodes()
+    assert res.empty.edges == res.empty_graph.number_of_edges() > 0
     # Every node of the inner region has the interior's centre as its centroid.
     assert all(a["centroid_mm"] == pytest.approx([5, 5], abs=R) for a in inner)
 

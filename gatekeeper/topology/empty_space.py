@@ -20,6 +20,8 @@ run by the pipeline only over the layers of a print already found leaky).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
+from itertools import repeat
 
 import networkx as nx
 import numpy as np
@@ -375,10 +377,13 @@ class AirRegions:
         Inside-air cells of each global id.
     leaks : list of (layer, x_mm, y_mm, cells)
         Openings, biggest first, at most MAX_LEAKS (filled in by `locate_openings`).
+    n_nodes, n_edges : int
+        Size of the empty-space Mapper graph.
     graph : networkx.Graph
-        The empty-space Mapper graph: nodes (layer, k) for local air region k (k = label - 1),
-        attrs layer, z_mm, cells, region, outside, inside_model, centroid_mm; edges between
-        layers where the regions share a cell.
+        The empty-space Mapper graph, built on first use (for the reports): nodes (layer, k)
+        for local air region k (k = label - 1), attrs layer, z_mm, cells, region, outside,
+        inside_model, centroid_mm; edges between layers where the regions share a cell. A
+        sliced job's infill leaves 10^6 such edges, so it is not built unless read.
     """
 
     base: np.ndarray
@@ -391,7 +396,31 @@ class AirRegions:
     inside_air_outside: int
     id_inside: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     leaks: list = field(default_factory=list)
-    graph: nx.Graph = field(default_factory=nx.Graph)
+    n_nodes: int = 0
+    n_edges: int = 0
+    _columns: tuple = field(default=((), (), (), (), None), repr=False)  # cells, sum_r, sum_c, edges, grid
+
+    @cached_property
+    def graph(self) -> nx.Graph:
+        layer_cells, layer_sum_r, layer_sum_c, empty_edges, g = self._columns
+        graph = nx.Graph()
+        for layer, base in enumerate(self.base.tolist()):
+            cells = layer_cells[layer]
+            k = np.arange(len(cells))
+            region = self.region[base + k]
+            c = np.maximum(cells, 1)
+            cx = g.x0 + (layer_sum_c[layer] / c + 0.5) * g.xy_mm
+            cy = g.y0 + (layer_sum_r[layer] / c + 0.5) * g.xy_mm
+            z = g.layer_bottom(layer)
+            graph.add_nodes_from(
+                ((layer, kk), {"layer": layer, "z_mm": z, "cells": n, "region": reg, "outside": reg == 0,
+                               "inside_model": inside, "centroid_mm": [x, y]})
+                for kk, n, reg, inside, x, y in zip(k.tolist(), np.asarray(cells, np.int64).tolist(), region.tolist(),
+                                                    self.region_inside_model[region].tolist(), cx.tolist(), cy.tolist()))
+        for lower, pairs in empty_edges:
+            graph.add_edges_from(zip(zip(repeat(lower), (pairs[:, 0] - 1).tolist()),
+                                     zip(repeat(lower + 1), (pairs[:, 1] - 1).tolist())))
+        return graph
 
     def leaky_layers(self, proxy: bool) -> list[int]:
         """Layers whose inside air (proxy: in-layer enclosed air) belongs to the outside region."""
@@ -500,16 +529,10 @@ class AirStack:
         edges = np.concatenate(self._edges) if self._edges else np.zeros((0, 2), np.int64)
         adj = coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n_ids, n_ids))
         n_regions, comp = connected_components(adj, directed=False)
-        # Renumber so that the outside (the padding's region) is 0, the rest in order of first id.
-        order = np.full(n_regions, -1, dtype=np.int64)
-        first = np.unique(comp, return_index=True)[1]
-        ranked = np.argsort(first)
-        order[comp[0]] = 0
-        nxt = 1
-        for r in ranked:
-            if r != comp[0]:
-                order[r] = nxt
-                nxt += 1
+        # Renumber the regions in order of their first id: the outside (the padding's region,
+        # which holds id 0) becomes 0.
+        order = np.empty(n_regions, dtype=np.int64)
+        order[np.argsort(np.unique(comp, return_index=True)[1])] = np.arange(n_regions)
         region = order[comp]
         cells = np.concatenate([[0]] + self._cells).astype(np.int64)  # id 0 (padding) counts no cell
         inside = np.concatenate([[0]] + self._inside).astype(np.int64)
@@ -524,25 +547,10 @@ class AirStack:
             base=np.asarray(self._base, dtype=np.int64), region=region, n_regions=int(n_regions),
             enclosed_regions=int(n_regions - 1), region_cells=region_cells, region_inside_cells=region_inside,
             region_inside_model=inside_model, inside_air_outside=int(region_inside[0]), id_inside=inside,
+            n_nodes=n_ids - 1, n_edges=sum(len(pairs) for _, pairs in self._empty_edges),
+            _columns=(self._cells, self._sum_r, self._sum_c, self._empty_edges, self.grid),
         )
-        result.graph = self._graph(result)
         return result
-
-    def _graph(self, res: AirRegions) -> nx.Graph:
-        graph = nx.Graph()
-        g = self.grid
-        for layer, base in enumerate(self._base):
-            cells, sr, sc = self._cells[layer], self._sum_r[layer], self._sum_c[layer]
-            for k in range(len(cells)):
-                reg = int(res.region[base + k])
-                c = max(int(cells[k]), 1)
-                graph.add_node((layer, k), layer=layer, z_mm=g.layer_bottom(layer), cells=int(cells[k]),
-                               region=reg, outside=reg == 0, inside_model=bool(res.region_inside_model[reg]),
-                               centroid_mm=[float(g.x0 + (sc[k] / c + 0.5) * g.xy_mm),
-                                            float(g.y0 + (sr[k] / c + 0.5) * g.xy_mm)])
-        for lower, pairs in self._empty_edges:
-            graph.add_edges_from(((lower, int(a) - 1), (lower + 1, int(b) - 1)) for a, b in pairs)
-        return graph
 
 
 # -- openings: where inside air meets air that is not inside ------------------------------------

@@ -101,8 +101,8 @@ class TopologyResult:
         component) with attrs layer, component, z_mm, cells, bbox_mm [xmin, ymin, xmax, ymax],
         centroid_mm [x, y], holes, hole_sizes (list of HoleInfo or None), island (bool).
     empty_graph : networkx.Graph
-        Nodes (layer, k) per local air region with attrs layer, z_mm, cells, region (global air
-        region, 0 = outside), outside, inside_model, centroid_mm.
+        Built on first use: nodes (layer, k) per local air region with attrs layer, z_mm,
+        cells, region (global air region, 0 = outside), outside, inside_model, centroid_mm.
     filled, solid : GraphSummary
     empty : EmptySpace
     thick_walls : bool
@@ -112,7 +112,6 @@ class TopologyResult:
     grid: LayerGrid
     filled_table: MapperGraph
     solid_table: MapperGraph
-    empty_graph: nx.Graph
     filled: GraphSummary
     solid: GraphSummary
     empty: EmptySpace
@@ -128,6 +127,10 @@ class TopologyResult:
     @cached_property
     def solid_graph(self) -> nx.Graph:
         return self.solid_table.to_networkx()
+
+    @property
+    def empty_graph(self) -> nx.Graph:
+        return self._air.graph if self._air is not None else nx.Graph()
 
     def layer_view(self, i: int) -> LayerView:
         """Recompute layer i's rasters from the source, over the whole (ny, nx) grid.
@@ -529,9 +532,9 @@ def _run_topology(source, grid: LayerGrid, inside: InsideMask | None, homology: 
     empty = EmptySpace(
         regions=air.n_regions, enclosed_regions=air.enclosed_regions, enclosed_voids=voids,
         inside_method="mesh" if mesh else "point-cloud", watertight=watertight, leaks=leaks,
-        nodes=air.graph.number_of_nodes(), edges=air.graph.number_of_edges(),
+        nodes=air.n_nodes, edges=air.n_edges,
     )
-    return TopologyResult(grid=grid, filled_table=filled_graph, solid_table=solid_graph, empty_graph=air.graph,
+    return TopologyResult(grid=grid, filled_table=filled_graph, solid_table=solid_graph,
                           filled=filled, solid=solid, empty=empty, thick_walls=thick.found,
                           _source=source, _inside=inside, _air=air)
 
