@@ -384,3 +384,21 @@ def test_column_summary_equals_the_networkx_reference(shape, persistence):
         assert list(graph.nodes) == sorted(graph.nodes)
     assert res.filled.islands == sum(a["island"] for _, a in res.filled_graph.nodes(data=True))
     assert res.filled.islands == (1 if shape == "floating" else 0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_component_lookup_by_table_equals_binary_search(seed):
+    """CellLabels.at answers many queries from a lookup table, few by binary search: the same labels."""
+    from gatekeeper.topology.mapper import CellLabels
+
+    rng = np.random.default_rng(seed)
+    h, w, nx_cells = 40, 30, 100
+    cells = np.sort(rng.choice(np.arange(w + 1, (h - 1) * w), 300, replace=False))
+    comp = CellLabels(cells, rng.integers(0, 7, len(cells)), 7, row0=5, col0=-1, width=w)
+    rows, cols = rng.integers(0, 50, 2000), rng.integers(-2, 40, 2000)
+    queries = rows * nx_cells + np.clip(cols, 0, nx_cells - 1)
+    many = comp.at(queries, nx_cells)  # 2000 queries: the table
+    few = np.concatenate([comp.at(queries[i:i + 5], nx_cells) for i in range(0, len(queries), 5)])  # searches
+    assert comp._table is not None
+    np.testing.assert_array_equal(many, few)
+    assert (many >= 0).sum() > 50  # the queries do hit cells

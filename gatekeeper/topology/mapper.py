@@ -55,6 +55,7 @@ class CellLabels:
     col0: int
     width: int
     image: np.ndarray | None = None  # (h, w) int32 dense labels (0 empty), for a solid that is not sparse
+    _table: np.ndarray | None = field(default=None, repr=False)  # label per flat crop cell, made by `at`
 
     @classmethod
     def from_image(cls, labels: np.ndarray, row0: int, col0: int, n: int | None = None,
@@ -85,6 +86,16 @@ class CellLabels:
             out[ok] = self.image[r[ok], c[ok]].astype(np.int64) - 1
             return out
         local = r * self.width + c
+        last = int(self.cells[-1])
+        if len(grid_cells) * 16 > last:
+            # Many queries (a well-filled layer's band): a lookup table over the crop's rows
+            # beats a binary search per query (a sliced job's bands hold ~17k cells a layer).
+            if self._table is None:
+                self._table = np.full(last + 1, -1, dtype=np.int32)  # labels < 2^31; half the memory
+                self._table[self.cells] = self.labels
+            ok &= local <= last
+            out[ok] = self._table[local[ok]]
+            return out
         pos = np.minimum(np.searchsorted(self.cells, local), len(self.cells) - 1)
         hit = ok & (self.cells[pos] == local)
         out[hit] = self.labels[pos[hit]]
@@ -277,7 +288,11 @@ def band_edges(band_cells: np.ndarray, nx_cells: int, lower: CellLabels, upper: 
     b = upper.at(band_cells, nx_cells)
     both = (a >= 0) & (b >= 0)
     span = max(upper.n, 1)
-    key = np.unique(a[both] * span + b[both])
+    key = a[both] * span + b[both]
+    if lower.n * span <= max(1 << 16, 4 * len(key)):  # few label pairs: mark them, no sort
+        key = np.flatnonzero(np.bincount(key, minlength=lower.n * span))
+    else:
+        key = np.unique(key)
     return np.column_stack(np.divmod(key, span)).astype(np.int64).reshape(-1, 2)
 
 
