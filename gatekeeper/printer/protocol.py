@@ -19,8 +19,8 @@ Facts of Marlin 2 that the host must know (GCodeQueue::get_serial_commands):
   when it has one), so ``N0 M110 N0*125`` makes ``N1`` the next expected line;
 - after every error the firmware answers ``Error:<why>, Last Line: <last>`` then
   ``Resend: <last+1>``; Marlin 2.x and Prusa then send an ``ok`` that belongs to the error (not to
-  any line), other firmwares send none, Klipper never asks for a resend at all (see
-  `ok_follows_resend`);
+  any line; the ring-buffer queue of Marlin 2.0.9.x sent none, 2.1 again does), other firmwares
+  send none, Klipper never asks for a resend at all (see `ok_follows_resend`);
 - a line longer than ``MAX_LINE_LENGTH - 1`` bytes is cut by the firmware (its input buffer is
   ``MAX_CMD_SIZE`` bytes including the terminating NUL), so `frame` refuses to build one;
 - after ``kill()`` (``Error:Printer halted. kill() called!``) the firmware answers nothing more
@@ -83,19 +83,27 @@ ERR_LINE_NUMBER = "Line Number is not Last Line Number+1, Last Line: "
 ERR_CHECKSUM = "checksum mismatch, Last Line: "
 ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
 ERR_KILLED = "Printer halted. kill() called!"
-ERR_STOPPED = "Printer stopped due to errors. Fix the error and use M999 to restart."
+ERR_STOPPED = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
+               "(Temperature is reset. Set it after restarting)")  # Marlin 2 STR_ERR_STOPPED
 ERR_THERMAL_RUNAWAY = "Thermal Runaway, system stopped! Heater_ID: {heater}"
 SOFT_ENDSTOPS = ("echo:Soft endstops: {state}  Min:  X{min_x:.2f} Y{min_y:.2f} Z{min_z:.2f}   "
                  "Max:  X{max_x:.2f} Y{max_y:.2f} Z{max_z:.2f}")  # M211
 UNKNOWN_COMMAND = 'Unknown command: "{command}"'  # sent as an echo: line, followed by ok
+# Prusa-Firmware (MK3S, messages.cpp MSG_UNKNOWN_CODE "Unknown %c code: %s"): an M or G code it
+# does not know, printed bare (no echo:, no quotes), followed by ok.
+PRUSA_UNKNOWN_CODE = "Unknown {letter} code: {command}"
 BUSY_PROCESSING = "echo:busy: processing"
 BUSY_PAUSED_FOR_USER = "echo:busy: paused for user"
-# SD card (Marlin 2 cardreader.cpp)
+# Marlin 2 setup() (MarlinCore.cpp): the reset cause is printed bare after "start" (STR_EXTERNAL_RESET,
+# with its leading space), then "Marlin <version>" bare; the later banner lines are echo: lines.
+EXTERNAL_RESET = " External Reset"
+# SD card (Marlin 2 cardreader.cpp, language.h)
 SD_CARD_OK = "echo:SD card ok"
 SD_CARD_RELEASED = "echo:SD card released"
-SD_INIT_FAIL = "echo:SD init fail"
+SD_INIT_FAIL = "echo:No SD card"  # Marlin 2.1 STR_SD_INIT_FAIL; Marlin 1.1 / 2.0: "SD init fail"
 SD_BEGIN_FILE_LIST = "Begin file list"
 SD_END_FILE_LIST = "End file list"
+SD_NOW_FRESH_FILE = "echo:Now fresh file: {name}"  # Marlin 2 announceOpen(), before M23's and M28's answer
 SD_FILE_OPENED = "File opened: {name} Size: {size}"
 SD_FILE_SELECTED = "File selected"
 SD_OPEN_FAILED = "open failed, File: {name}."
@@ -110,12 +118,26 @@ SD_DELETION_FAILED = "Deletion failed, File: {name}."
 KLIPPER_ERROR_PREFIX = "!! "
 KLIPPER_INFO_PREFIX = "// "
 KLIPPER_UNKNOWN_COMMAND = 'Unknown command:"{command}"'
+# klippy/gcode.py _respond_state: sent as "// Klipper state: Shutdown" the moment klippy shuts down.
+KLIPPER_STATE_SHUTDOWN = "Klipper state: Shutdown"
+# klippy.py message_shutdown, appended to the reason: every later command (but M105, M110, M112,
+# M115 ...) is answered by "// " + each line of reason + these, then "!! " + the reason's first line, then ok.
+KLIPPER_SHUTDOWN_TRAILER = ("Once the underlying issue is corrected, use the",
+                            '"FIRMWARE_RESTART" command to reset the firmware, reload the',
+                            "config, and restart the host software.",
+                            "Printer is shutdown")
 KLIPPER_SHUTDOWN = "Printer is shutdown"
+KLIPPER_M112_SHUTDOWN = "Shutdown due to M112 command"
 KLIPPER_MUST_HOME = "Must home axis first: {x:.3f} {y:.3f} {z:.3f} [{e:.3f}]"
 KLIPPER_UNABLE_TO_PARSE_MOVE = "Unable to parse move '{command}'"
 KLIPPER_TEMPERATURE_RANGE = "Requested temperature ({value:.1f}) out of range (0.0:{max_c:.1f})"
 KLIPPER_HEATER_FAULT = "Heater extruder not heating at expected rate"
 KLIPPER_MCU_LOST = "Lost communication with MCU 'mcu'"
+# Klipper's virtual_sdcard.py: M28/M29/M30 raise this error; M23 and M27 word their answers its own way.
+KLIPPER_SD_WRITE_UNSUPPORTED = "SD write not supported"
+KLIPPER_SD_CARD_OK = "SD card ok"
+KLIPPER_FILE_OPENED = "File opened:{name} Size:{size}"
+KLIPPER_NOT_SD_PRINTING = "Not SD printing."
 ACTION_PREFIX = "//action:"
 
 # Words in an Error: line after which the firmware has stopped (or will, and needs a reset or
@@ -414,7 +436,12 @@ class KlipperInfo:
 
 @dataclass(frozen=True, slots=True)
 class KlipperError:
-    """Klipper's ``!! text``: the command failed; fatal when the printer has shut down."""
+    """Klipper's ``!! text``: the command failed; fatal when the printer has shut down.
+
+    Klipper's ``// Klipper state: Shutdown`` and ``// Printer is shutdown`` lines are parsed as a
+    (fatal) KlipperError too: after a shutdown its ``!!`` line names only the reason, which
+    need not say "shutdown" (klippy/gcode.py ``_respond_error``, klippy.py ``message_shutdown``).
+    """
 
     text: str
 
@@ -442,6 +469,8 @@ _TEMP_START = re.compile(r"^(?:T\d*|B|C):\s*-?\d")
 _ADVANCED_OK = re.compile(r"^(?:N(\d+))?\s*(?:P(\d+))?\s*(?:B(\d+))?\s*$")
 _POSITION_FIELD = re.compile(r"([XYZEABCUVW]):\s*(-?\d+(?:\.\d*)?)")
 _TEMPERATURE_KEYS = re.compile(r"^(?:T\d*|B|C|P|A|R)$")
+_PRUSA_UNKNOWN_CODE = re.compile(r"^Unknown [A-Z] code:", re.IGNORECASE)
+_KLIPPER_SHUTDOWN_INFO = (KLIPPER_STATE_SHUTDOWN.lower(), KLIPPER_SHUTDOWN.lower())
 
 
 def _parse_temperature(text: str) -> Temperature | None:
@@ -534,9 +563,16 @@ def parse_reply(line: str) -> Reply:
             return Action(name=name, args=args.strip())
         if info.lower().startswith("unknown command"):
             return Error(kind="unknown_command", text=info)
+        if info.lower() in _KLIPPER_SHUTDOWN_INFO:
+            # Klipper says it has shut down in "//" lines: "// Klipper state: Shutdown" when it
+            # happens, "// Printer is shutdown" before each later refusal, whose "!!" line names
+            # only the reason ("!! Heater extruder not heating at expected rate").
+            return KlipperError(info)
         return KlipperInfo(info)
     if lowered.startswith("error:"):
         return _classify_error(text[6:].strip())
+    if _PRUSA_UNKNOWN_CODE.match(text):  # Prusa MK3S: "Unknown M code: M211", no echo: prefix
+        return Error(kind="unknown_command", text=text)
     if lowered.startswith(ECHO_PREFIX):
         echo = text[len(ECHO_PREFIX):].strip()
         if echo.lower().startswith("unknown command"):

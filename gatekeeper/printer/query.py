@@ -321,9 +321,14 @@ _BARE_NUMBER = re.compile(r"^(\d+(?:\.\d+)?)$")
 
 
 def _answer_lines(lines: Iterable[str]) -> list[str]:
+    # MK3S answers bare ("0.40", "302", "MK3S": Marlin_main.cpp case 862, SERIAL_PROTOCOLLN);
+    # Buddy answers as an echo: line repeating the code ("echo:  M862.1 T0 P0.40",
+    # src/marlin_stubs/M862_1.cpp, SERIAL_ECHO_START): only such an echo: line is an answer.
     out = []
     for line in lines:
         text = line.strip()
+        if text.startswith("echo:") and text[5:].strip().startswith("M862."):
+            text = text[5:].strip()
         if not text or text == "ok" or text.startswith(("echo:", "//", "!!", "Error", "Unknown")):
             continue
         if text.startswith("ok "):
@@ -333,7 +338,7 @@ def _answer_lines(lines: Iterable[str]) -> list[str]:
 
 
 def parse_m862_nozzle(lines: Iterable[str]) -> float | None:
-    """``M862.1 Q`` -> nozzle diameter in mm: ``0.40`` (MK3S) or ``M862.1 T0 P0.40 A0 F1`` (Buddy)."""
+    """``M862.1 Q`` -> nozzle diameter in mm: ``0.40`` (MK3S) or ``echo:  M862.1 T0 P0.40`` (Buddy; newer builds add A0 F1)."""
     for text in _answer_lines(lines):
         bare = _BARE_NUMBER.match(text)
         if bare:
@@ -349,7 +354,7 @@ def parse_m862_nozzle(lines: Iterable[str]) -> float | None:
 
 
 def parse_m862_model(lines: Iterable[str], code: str = "M862.3") -> str | None:
-    """``M862.3 Q`` -> printer model ("MK3S"; Buddy says ``M862.3 P "COREONE"``); ``M862.2 Q`` -> type code."""
+    """``M862.3 Q`` -> printer model ("MK3S"; Buddy says ``echo:  M862.3 P "MK4"``); ``M862.2 Q`` -> type code."""
     for text in _answer_lines(lines):
         if text.startswith(code):
             text = re.sub(rf"^{re.escape(code)}\s+(?:T\d+\s+)?P\s*", "", text)
