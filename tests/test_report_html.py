@@ -263,3 +263,32 @@ def test_spread_matches_the_plain_sweep():
         xs = np.round(rng.normal(50, 20, n), 1)  # ties happen
         gap = float(rng.uniform(0.1, 5))
         assert np.allclose(spread(layers, xs, gap), sweep(layers, xs, gap))
+
+
+def test_a_huge_empty_graph_is_drawn_merged_per_layer_and_region(monkeypatch, tmp_path):
+    """Over MAX_EMPTY_EDGES the page draws each layer's air merged per global region: the same
+    layers, regions, cells and layer-to-layer links as the full graph, far fewer nodes."""
+    from collections import defaultdict
+
+    import gatekeeper.report.html as html
+    from gatekeeper.gcode.analysis import analyze_gcode
+    from gatekeeper.samples import write_samples
+
+    outcome = analyze_gcode(write_samples(tmp_path)["good.gcode"],
+                            resolution=Resolution(layer_height_mm=0.3, xy_mm=0.4, overlap_mm=0.15))
+    full = outcome.topology.empty_graph
+    assert report_data(outcome)["empty_merged"] is False  # small: drawn as it is
+    monkeypatch.setattr(html, "MAX_EMPTY_EDGES", 10)
+    data = report_data(outcome)
+    assert data["empty_merged"] is True and "drawn merged per layer and air region" in html.render_html(outcome)
+    merged = data["empty"]
+    cells = defaultdict(int)
+    for (layer, _), a in full.nodes(data=True):
+        cells[(layer, a["region"])] += a["cells"]
+    assert {(l, r): c for l, r, c in zip(merged["layer"], merged["region"], merged["cells"])} == dict(cells)
+    assert len(merged["layer"]) < full.number_of_nodes()
+    key = list(zip(merged["layer"], merged["region"]))
+    links = {tuple(sorted((key[a], key[b]))) for a, b in zip(merged["edges"][::2], merged["edges"][1::2])}
+    expected = {tuple(sorted(((u[0], full.nodes[u]["region"]), (v[0], full.nodes[v]["region"]))))
+                for u, v in full.edges}
+    assert links == expected and links

@@ -265,6 +265,26 @@ class ToolpathSource:
         """
         return self._points(z_lo, z_hi, self._part_rows, self._part_offsets, contacts=True, count=True)
 
+    def view_points(self, budget: int, rng: np.random.Generator) -> np.ndarray:
+        """`budget` points on the part's bead centrelines, for a 3D view: (budget, 3) mm (0 without beads).
+
+        Segments are picked with probability proportional to their length and a point placed
+        uniformly along each, at its grid layer's middle z (where `points_in` puts the layer's
+        material): O(segments), where reading every layer through `points_in` would sample
+        every bead (1.6 s of a report's 2.2 s for a 17.6 MB job).
+        """
+        seg = self._part_rows
+        if not len(seg) or budget <= 0:
+            return np.zeros((0, 3))
+        rows = np.asarray(seg, dtype=np.float64)
+        length = np.hypot(rows[:, 2] - rows[:, 0], rows[:, 3] - rows[:, 1]) + 1e-9  # (m,) a dot still counts
+        picked = np.sort(rng.choice(len(rows), size=budget, p=length / length.sum()))  # a long bead, many points
+        t = rng.random(len(picked))
+        layer = np.searchsorted(self._part_offsets, picked, side="right") - 1  # (k,) grid layer of each
+        r = rows[picked]
+        return np.column_stack([r[:, 0] + t * (r[:, 2] - r[:, 0]), r[:, 1] + t * (r[:, 3] - r[:, 1]),
+                                self.z0_mm + (layer + 0.5) * self.layer_height_mm])
+
     def support_points_in(self, z_lo: float, z_hi: float) -> np.ndarray:
         """Support material points of the grid layers whose middle is in [z_lo, z_hi): (k, 3)."""
         return self._points(z_lo, z_hi, self._support_rows, self._support_offsets, contacts=False, count=False)

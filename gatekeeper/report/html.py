@@ -36,6 +36,10 @@ __all__ = ["write_html", "report_data", "render_html", "MAX_SLICES", "MAX_SLICE_
 MAX_SLICES = 40  # embedded layer views: ~10 kB each when run-length coded
 MAX_SLICE_SIDE = 160  # cells along the longest side of an embedded slice
 MAX_POINTS = 15_000  # points in the 3D view: smooth rotation on a phone
+# Beyond this the empty-space graph is drawn with each layer's air merged per region: a sliced
+# job's infill pockets made 1.3 M edges, a 17 MB page and 4.8 s to write, for a drawing no one
+# can read; merged, the same regions and layers are a few chains.
+MAX_EMPTY_EDGES = 20_000
 
 
 def _asset(name: str) -> str:
@@ -89,7 +93,10 @@ def report_data(outcome, *, max_slices: int = MAX_SLICES, max_side: int = MAX_SL
                     "nx": grid.nx, "ny": grid.ny, "layers": grid.n_layers}
     data["filled"] = graph_columns(topology.filled_graph, kind="filled", span_mm=span)
     data["solid"] = graph_columns(topology.solid_graph, kind="filled", span_mm=span)
-    data["empty"] = graph_columns(topology.empty_graph, kind="empty", span_mm=span)
+    merged = _empty_merged(report)
+    empty = topology.empty_region_graph() if merged else topology.empty_graph
+    data["empty"] = graph_columns(empty, kind="empty", span_mm=span)
+    data["empty_merged"] = merged
 
     layers = choose_layers(report, grid.n_layers, max_slices)
     first = worst_layer(report, grid.n_layers)
@@ -183,10 +190,17 @@ def _graph_rows(name: str, g) -> list:
             (f"{name}: islands", g.islands), (f"{name}: most components in a layer", g.max_components_per_layer)]
 
 
+def _empty_merged(report) -> bool:
+    """Whether the empty-space graph is drawn merged per layer and region (too big otherwise)."""
+    return max(report.empty.edges, report.empty.nodes) > MAX_EMPTY_EDGES
+
+
 def _analysis_section(report) -> str:
     e = report.empty
     rows = [("layers", report.layers), ("homology", report.homology)]
     rows += _graph_rows("printed solid", report.solid) + _graph_rows("filled shell", report.filled)
+    rows += [("empty space: nodes / edges", f"{e.nodes} / {e.edges}"
+              + (" (drawn merged per layer and air region)" if _empty_merged(report) else ""))]
     rows += [("air regions", e.regions), ("enclosed air regions", e.enclosed_regions),
              ("sealed voids", e.enclosed_voids), ("inside decided by", e.inside_method),
              ("watertight", "undetermined" if e.watertight is None else e.watertight), ("leak places", len(e.leaks))]

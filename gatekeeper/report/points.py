@@ -65,6 +65,8 @@ def sample_points(model, source, budget: int, *, seed: int = 0) -> np.ndarray:
         if vertices is None:
             return np.zeros((0, 3))
         return _subsample(vertices[np.isfinite(vertices).all(axis=1)], budget, rng)
+    if hasattr(source, "view_points"):  # a source that can sample itself for a view (toolpaths)
+        return np.asarray(source.view_points(budget, rng), dtype=np.float64).reshape(-1, 3)
     lo, hi = float(source.bounds_mm[0, 2]), float(source.bounds_mm[1, 2])
     edges = np.linspace(lo, hi + 1e-6, _SLABS + 1)
     parts, held = [], []

@@ -422,6 +422,35 @@ class AirRegions:
                                      zip(repeat(lower + 1), (pairs[:, 1] - 1).tolist())))
         return graph
 
+    def region_graph(self) -> nx.Graph:
+        """The empty-space graph with each layer's local regions merged per global region.
+
+        Nodes (layer, region) with the attrs of `graph` (cells summed, centroid the cells'
+        mean); an edge joins (i, g) and (i + 1, g) where the two layers' air of region g
+        shares a cell. The same regions and layers as `graph` in far fewer nodes and edges:
+        a sliced job's infill pockets (~10^5 local regions, ~10^6 edges) become a few
+        chains, small enough to draw. O(local regions + edges).
+        """
+        layer_cells, layer_sum_r, layer_sum_c, empty_edges, g = self._columns
+        graph = nx.Graph()
+        for layer, base in enumerate(self.base.tolist()):
+            cells = np.asarray(layer_cells[layer], dtype=np.float64)
+            regions, local = np.unique(self.region[base:base + len(cells)], return_inverse=True)
+            total = np.bincount(local, weights=cells, minlength=len(regions))
+            c = np.maximum(total, 1)
+            cx = g.x0 + (np.bincount(local, weights=layer_sum_c[layer], minlength=len(regions)) / c + 0.5) * g.xy_mm
+            cy = g.y0 + (np.bincount(local, weights=layer_sum_r[layer], minlength=len(regions)) / c + 0.5) * g.xy_mm
+            z = g.layer_bottom(layer)
+            graph.add_nodes_from(
+                ((layer, reg), {"layer": layer, "z_mm": z, "cells": int(n), "region": reg, "outside": reg == 0,
+                                "inside_model": inside, "centroid_mm": [x, y]})
+                for reg, n, inside, x, y in zip(regions.tolist(), total.tolist(),
+                                                self.region_inside_model[regions].tolist(), cx.tolist(), cy.tolist()))
+        for lower, pairs in empty_edges:
+            shared = np.unique(self.region[self.base[lower] + pairs[:, 0] - 1])  # = the upper ends' regions
+            graph.add_edges_from(((lower, reg), (lower + 1, reg)) for reg in shared.tolist())
+        return graph
+
     def leaky_layers(self, proxy: bool) -> list[int]:
         """Layers whose inside air (proxy: in-layer enclosed air) belongs to the outside region."""
         ends = np.r_[self.base[1:], len(self.region)]

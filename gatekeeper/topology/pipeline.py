@@ -132,6 +132,10 @@ class TopologyResult:
     def empty_graph(self) -> nx.Graph:
         return self._air.graph if self._air is not None else nx.Graph()
 
+    def empty_region_graph(self) -> nx.Graph:
+        """The empty-space graph with each layer's air merged per global region (AirRegions.region_graph)."""
+        return self._air.region_graph() if self._air is not None else nx.Graph()
+
     def layer_view(self, i: int) -> LayerView:
         """Recompute layer i's rasters from the source, over the whole (ny, nx) grid.
 
