@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -188,3 +189,30 @@ def test_filling_air_regions_matches_labelling_the_solid_image(image, seed):
     assert solid_holes.tolist() == euler_holes(dense, n_dense).tolist()
     for k in np.flatnonzero(fill):
         assert set((dense[air == k] - 1).tolist()) == {region_comp[k]}
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_filling_the_holes_of_a_single_component_lattice(seed):
+    """One component with many holes (a sliced layer's infill): the one-component shortcut of
+    fill_components gives what labelling the solid image gives."""
+    from gatekeeper.topology.empty_space import label_air
+    from gatekeeper.topology.homology import fill_components, label_cells
+
+    rng = np.random.default_rng(seed)
+    image = np.zeros((3 * 12 + 3, 3 * 9 + 3), dtype=bool)
+    image[1:-1, 1:-1] = True
+    image[2:-2:3, 2:-2:3] = False  # a lattice of one-cell holes
+    image[2:-2:3, 3:-2:3] &= rng.random(image[2:-2:3, 3:-2:3].shape) < 0.5  # some merge into two-cell holes
+    air, n_air = label_air(image)
+    fill = np.zeros(n_air + 1, dtype=bool)
+    fill[2:] = rng.random(n_air - 1) < 0.5
+    cells = np.flatnonzero(image)
+    labels, n = label_cells(cells, image.shape[1])
+    assert n == 1 and n_air > 20
+    holes = euler_holes(*label_components(image))
+    solid_labels, n_solid, solid_holes, region_comp = fill_components(cells, labels, n, holes, image.shape[1],
+                                                                      air, fill)
+    dense, n_dense = label_components(image | fill[air])
+    assert n_solid == n_dense == 1 and np.all(solid_labels == 0)
+    assert solid_holes.tolist() == euler_holes(dense, n_dense).tolist()
+    assert np.all(region_comp[np.flatnonzero(fill)] == 0) and np.all(region_comp[~fill] == -1)

@@ -373,13 +373,19 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
     from scipy.sparse.csgraph import connected_components
 
     n_air = len(fill) - 1
+    filled_in = np.flatnonzero(fill)
+    if n == 1:
+        # One component (a sliced layer, most shells): every filled-in region borders only it,
+        # so nothing merges and each such region was one of its holes; no neighbours to read.
+        region_component = np.full(n_air + 1, -1, dtype=np.int64)
+        region_component[filled_in] = 0
+        return labels.astype(np.int64), 1, holes.astype(np.int64) - len(filled_in), region_component
     flat_air = air_labels.ravel()
     offsets = np.array([-width - 1, -width, -width + 1, -1, 1, width - 1, width, width + 1])
     around = flat_air[(cells[:, None] + offsets).ravel()]  # (8k,) air label next to each cell
     touch = fill[around]
     comp_of = np.repeat(labels, 8)[touch]
     region_of = around[touch]
-    filled_in = np.flatnonzero(fill)
     # Usual case: each filled-in region touches one component only (a shell around its inside):
     # nothing merges, and the components keep their names.
     key = region_of * n + comp_of
