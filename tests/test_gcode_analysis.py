@@ -451,3 +451,33 @@ def test_a_purge_line_before_the_first_layer_is_not_part_of_the_part(tmp_path, b
     bare.write_text("\n".join(ln for ln in (tmp_path / "purge.gcode").read_text().splitlines()
                               if not ln.startswith(";LAYER")) + "\n")
     assert analyze_gcode(bare, resolution=base).report.solid.bodies == 2
+
+
+def test_toolpath_rasters_equal_rasterising_their_points(tmp_path):
+    """ToolpathSource.layer_raster hands the pipeline what rasterising points_in would give:
+    the same crop, cells, upper band and point count, layer by layer (and None for a grid
+    that is not the source's own)."""
+    from gatekeeper.gcode import synth
+    from gatekeeper.gcode.source import ToolpathSource
+    from gatekeeper.samples import write_samples
+    from gatekeeper.topology.layers import LayerGrid, rasterise_layer
+
+    jobs = [write_samples(tmp_path)["good.gcode"],
+            synth.write_gcode(synth.SliceJob(synth.box(12, 9), height_mm=2.0), tmp_path / "box.gcode")]
+    for path in jobs:
+        src = ToolpathSource.from_gcode(path, xy_mm=0.4, layer_height_mm=0.3)
+        grid = LayerGrid.covering(src.bounds_mm, 0.4, 0.3, 0.15)
+        checked = 0
+        for i in range(grid.n_layers + 1):  # one past the top: empty
+            before = src.points_yielded
+            direct = src.layer_raster(grid, i)
+            counted = src.points_yielded - before
+            ref = rasterise_layer(src.points_in(*grid.slab(i)), grid, i)
+            np.testing.assert_array_equal(direct.filled, ref.filled)
+            np.testing.assert_array_equal(direct.band_up, ref.band_up)
+            assert direct.points == counted == ref.points
+            if not ref.empty:
+                assert (direct.row0, direct.col0) == (ref.row0, ref.col0)
+                checked += 1
+        assert checked >= 5  # layers with material were compared
+        assert src.layer_raster(LayerGrid.covering(src.bounds_mm, 0.5, 0.3, 0.15), 1) is None

@@ -265,6 +265,43 @@ class ToolpathSource:
         """
         return self._points(z_lo, z_hi, self._part_rows, self._part_offsets, contacts=True, count=True)
 
+    def layer_raster(self, grid, i: int):
+        """Grid layer i's LayerRaster straight from the layer images, or None for another grid.
+
+        What rasterise_layer(points_in(*grid.slab(i))) gives, without making the cell centres
+        and rasterising them again: the filled cells are layer i's image (its contact points
+        with the layers below and above lie on its own cells), the upper band the cells
+        extruded in both i and i + 1. Only for the grid laid on this source (origin
+        bounds_mm[0], cell xy_mm, layers from z0_mm every layer_height_mm), which
+        analyze_gcode uses; any other grid gets None and the points. O(cells of the layer).
+        """
+        from gatekeeper.topology.layers import LayerRaster
+
+        b = self.bounds_mm
+        if (grid.x0, grid.y0, grid.z0, grid.xy_mm, grid.layer_height_mm) != (
+                float(b[0, 0]), float(b[0, 1]), self.z0_mm, self.xy_mm, self.layer_height_mm) \
+                or grid.nx > self._nx or grid.ny > self._ny:
+            return None
+        n = len(self._part_offsets) - 1
+        if not 0 <= i < n:
+            return LayerRaster(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
+        nx = self._nx
+        image = self._layer_image(i)
+        cells = np.flatnonzero(image)
+        if not len(cells):
+            return LayerRaster(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
+        above = np.flatnonzero(image & self._layer_image(i + 1)) if i + 1 < n else np.zeros(0, np.int64)
+        below = int(np.count_nonzero(image & self._layer_image(i - 1))) if i > 0 else 0
+        row, col = np.divmod(cells, nx)  # grid rows and columns: the same origin and cell size
+        row0, col0 = int(row[0]) - 1, int(col.min()) - 1  # cells ascend by row
+        h, w = int(row[-1]) - row0 + 2, int(col.max()) - col0 + 2
+        filled = np.zeros((h, w), dtype=bool)
+        filled[row - row0, col - col0] = True
+        band_row, band_col = np.divmod(above, nx)
+        points = len(cells) + len(above) + below  # what points_in would have returned
+        self.points_yielded += points
+        return LayerRaster(i, row0, col0, filled, band_row * grid.nx + band_col, points)
+
     def view_points(self, budget: int, rng: np.random.Generator) -> np.ndarray:
         """`budget` points on the part's bead centrelines, for a 3D view: (budget, 3) mm (0 without beads).
 

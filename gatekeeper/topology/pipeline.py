@@ -223,7 +223,12 @@ class _Layer:
 
 def _compute_layer(source, grid: LayerGrid, i: int, inside: InsideMask | None, homology: str = "euler",
                    leak_proxy: bool = False) -> _Layer:
-    raster = rasterise_layer(slab_points(source, grid, i), grid, i)
+    # A source that knows its cells (toolpaths, already rasterised on this grid) hands the
+    # raster over; every other is read as points and rasterised here.
+    direct = getattr(source, "layer_raster", None)
+    raster = direct(grid, i) if direct is not None else None
+    if raster is None:
+        raster = rasterise_layer(slab_points(source, grid, i), grid, i)
     h, w = raster.shape
     # A layer of a shell fills a few per cent of its crop: components and Euler numbers are
     # computed on the filled cells alone; only the air needs a pass over the crop.
