@@ -23,6 +23,13 @@ class PointSource(Protocol):
     ----------
     bounds_mm : ndarray, shape (2, 3)
         [[xmin, ymin, zmin], [xmax, ymax, zmax]] of every point the source can yield, mm.
+
+    Notes
+    -----
+    A source that already holds its layers as cells of the analysis grid (G-code toolpaths)
+    may also offer ``layer_raster(grid, i) -> LayerRaster | None``: the pipeline then takes
+    that raster instead of rasterising ``points_in(*grid.slab(i))``; None means "not for this
+    grid, read my points".
     """
 
     bounds_mm: np.ndarray
