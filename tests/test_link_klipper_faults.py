@@ -4,7 +4,7 @@ every received line, and the link must stop at once naming the last acknowledged
 import pytest
 
 import gatekeeper.printer  # noqa: F401 - registers sim://
-from gatekeeper.printer.link import PrinterDisconnected, PrinterHalted, PrinterLink, PrinterLinkError
+from gatekeeper.printer.link import PrinterDisconnected, PrinterHalted, PrinterLink
 from gatekeeper.printer.simulator import VirtualPrinter, forget_printer, register_printer
 
 LINES = ["G28", *(f"G1 X{i % 40} Y{i % 30} F6000" for i in range(59))]  # Klipper refuses moves before homing
@@ -17,10 +17,11 @@ def _private_locks(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("fault, error, says", [
-    ("reset_at", PrinterHalted, "Lost communication with MCU"),  # Klipper's "reset": its MCU is gone
-    # The heater fault's first "!!" line names no shutdown, so the link reports it as a refusal
-    # (PrinterRefused); the "!! Printer is shutdown" after it makes the next operation PrinterHalted.
-    ("fatal_at", PrinterLinkError, "Heater extruder not heating"),
+    # Klipper's "reset" (its MCU is gone) and a heater fault both shut klippy down, and the first
+    # line it sends says so: "// Klipper state: Shutdown" (klippy/gcode.py _respond_state); the
+    # reason only follows, in the refusal of the next line.
+    ("reset_at", PrinterHalted, "Klipper state: Shutdown"),
+    ("fatal_at", PrinterHalted, "Klipper state: Shutdown"),
     ("disconnect_at", PrinterDisconnected, "disconnected"),
 ])
 def test_a_klipper_fault_at_line_n_stops_the_stream_at_once(request, fault, error, says):

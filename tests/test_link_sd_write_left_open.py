@@ -112,7 +112,7 @@ def test_klipper_opens_with_the_same_probe(tmp_path, request):
 @pytest.mark.parametrize("identity, answer", [
     ("marlin", ["ok"]),  # Marlin 2's M29 outside saving mode only clears the flag
     ("prusa", ["ok"]),
-    ("klipper", ['// Unknown command:"M29"', "ok"]),  # Klipper has no M28/M29
+    ("klipper", ["!! SD write not supported", "ok"]),  # klippy/extras/virtual_sdcard.py: M28-M30 are cmd_error
 ])
 def test_the_simulator_answers_m29_outside_saving_as_the_firmware_does(request, identity, answer):
     import serial

@@ -184,7 +184,8 @@ def test_slicer_start_gcode_is_accepted_quietly(session):
 def test_sd_upload_list_print_and_delete(session, tmp_path):
     port, host, printer = session()
     job = ["G28", "M104 S180", "G1 X10 Y10 F6000", "; a comment", "G1 X20 Y10", "M107"]
-    assert host.command("M28 job.gco") == ["Writing to file: job.gco", "ok"]
+    # Marlin 2 cardreader.cpp: announceOpen() ("Now fresh file: "), then STR_SD_WRITE_TO_FILE
+    assert host.command("M28 job.gco") == ["echo:Now fresh file: job.gco", "Writing to file: job.gco", "ok"]
     for line in job:
         if line.startswith(";"):
             continue
@@ -197,7 +198,9 @@ def test_sd_upload_list_print_and_delete(session, tmp_path):
     assert listing[0] == "Begin file list" and listing[-2] == "End file list"
     assert any(l.startswith("job.gco ") for l in listing)
     size = (tmp_path / "sd" / "job.gco").stat().st_size
-    assert host.command("M23 JOB.GCO")[:2] == [f"File opened: job.gco Size: {size}", "File selected"]
+    # Marlin 2 cardreader.cpp openFileRead(): the name as the host spelt it, not as the card stores it
+    assert host.command("M23 JOB.GCO")[:3] == ["echo:Now fresh file: JOB.GCO", f"File opened: JOB.GCO Size: {size}",
+                                               "File selected"]
     assert host.command("M27") == ["Not SD printing", "ok"]
     host.command("M24")
     lines = host.read_lines(quiet_s=0.3, limit_s=10)
@@ -205,7 +208,7 @@ def test_sd_upload_list_print_and_delete(session, tmp_path):
     assert printer.sd.executed == [l for l in job if not l.startswith(";")]
     assert host.command("M27") == ["Not SD printing", "ok"]
     assert host.command("M30 job.gco") == ["File deleted:job.gco", "ok"]
-    assert host.command("M23 job.gco")[0] == "open failed, File: job.gco."
+    assert host.command("M23 job.gco")[:2] == ["echo:Now fresh file: job.gco", "open failed, File: job.gco."]
 
 
 def test_sd_pause_progress_and_abort(session, tmp_path):
@@ -235,8 +238,8 @@ def test_unnumbered_line_while_saving_is_an_error_as_in_marlin(session):
 
 def test_sd_names_cannot_leave_the_folder(session):
     port, host, printer = session()
-    assert host.command("M23 ../etc/passwd")[0] == "open failed, File: ../etc/passwd."
-    assert host.command("M28 ../x.gco")[0] == "open failed, File: ../x.gco."
+    assert host.command("M23 ../etc/passwd")[1] == "open failed, File: ../etc/passwd."
+    assert host.command("M28 ../x.gco")[1] == "open failed, File: ../x.gco."
 
 
 # -- identities ----------------------------------------------------------------------------------
@@ -276,10 +279,18 @@ def test_klipper_must_home_first_and_shutdown(session):
     port, host, printer = session(identity="klipper")
     lines = host.command("G1 X10")
     assert lines[0] == "!! Must home axis first: 10.000 0.000 0.000 [0.000]"
+    # klippy/gcode.py: M112 shuts down ("// Klipper state: Shutdown", _respond_state), then acks;
+    # later commands get the state message as "//" lines, "!! <reason>" and ok; M105 gets "ok T:0".
     lines = host.command("M112")
-    assert [type(parse_reply(l)) for l in lines] == [KlipperError, KlipperError, Ok]
-    assert parse_reply(lines[1]).fatal
-    assert isinstance(parse_reply(host.command("M105")[0]), KlipperError)
+    assert lines == ["// Klipper state: Shutdown", "ok"] and parse_reply(lines[0]).fatal
+    lines = host.command("G28")
+    assert lines == ["// Shutdown due to M112 command", "// Once the underlying issue is corrected, use the",
+                     '// "FIRMWARE_RESTART" command to reset the firmware, reload the',
+                     "// config, and restart the host software.", "// Printer is shutdown",
+                     "!! Shutdown due to M112 command", "ok"]
+    assert [type(parse_reply(l)) for l in lines] == [KlipperInfo] * 4 + [KlipperError, KlipperError, Ok]
+    assert host.command("M105") == ["ok T:0"]
+    assert host.command("M115")[0].startswith("ok FIRMWARE_NAME:Klipper")
 
 
 def test_klipper_reopen_keeps_state_and_prints_nothing(tmp_path):

@@ -12,10 +12,12 @@ import serial
 from gatekeeper.printer.protocol import frame, line_reset
 from gatekeeper.printer.simulator import VirtualPrinter, run_pty
 
+# Marlin MarlinCore.cpp setup(): "start", the reset cause and "Marlin <version>" bare, then echo: lines.
 MARLIN_BANNER = (b"start\n"
-                 b"echo:Marlin 2.1.2.1\n"
+                 b" External Reset\n"
+                 b"Marlin 2.1.2.1\n"
                  b"echo: Last Updated: 2023-07-13 | Author: (simulated)\n"
-                 b"echo:Compiled: Dec 12 2026\n"
+                 b"echo: Compiled: Dec 12 2026\n"
                  b"echo: Free Memory: 2873  PlannerBufferBytes: 1152\n"
                  b"echo:V86 stored settings retrieved (725 bytes; crc 58429)\n"
                  b"echo:SD card ok\n")

@@ -32,7 +32,7 @@ def test_open_gives_a_marlin_banner_starting_with_start(name):
     with _open(f"sim://{name}") as port:
         banner = SimpleHost(port).read_lines()
     assert isinstance(parse_reply(banner[0]), Start)
-    assert banner[1] == "echo:Marlin 2.1.2.1"
+    assert banner[1:3] == [" External Reset", "Marlin 2.1.2.1"]  # MarlinCore.cpp setup(): both bare
     assert banner[-1] == "echo:SD card ok"
 
 

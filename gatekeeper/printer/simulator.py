@@ -147,6 +147,7 @@ class VirtualPrinter:
         self.lcd_messages: list[str] = []
         self.lcd_text = ""
         self.halted = False
+        self._shutdown_reason = ""  # Klipper: what shut it down (its state message)
         self.resets = 0
         self.last_line_no = 0
         self.klipper_lines = 0  # lines a Klipper identity has received, the count its faults fire at
@@ -209,13 +210,28 @@ class VirtualPrinter:
             time.sleep(min(0.01, deadline - now))
 
     def halt(self, reason: str) -> None:
-        """kill(): the error line, then silence until a reset (Klipper: shut down, still answering)."""
+        """kill(): the error line, then silence until a reset (Klipper: shut down, still answering).
+
+        Klipper (klippy/gcode.py _handle_shutdown) only says ``// Klipper state: Shutdown`` when it
+        shuts down; the reason comes with the refusal of each later command (`_klipper_refuse`).
+        """
         if self.identity.style == "klipper":
-            self.send(p.KLIPPER_ERROR_PREFIX + reason)
-            self.send(p.KLIPPER_ERROR_PREFIX + p.KLIPPER_SHUTDOWN)
+            self._shutdown_reason = reason
+            self.send(p.KLIPPER_INFO_PREFIX + p.KLIPPER_STATE_SHUTDOWN)
         else:
             self.send(p.ERROR_PREFIX + p.ERR_KILLED)
         self.halted = True
+
+    def _klipper_refuse(self) -> None:
+        """A command after Klipper's shutdown: its state message as ``//`` lines, ``!! <reason>``, ok.
+
+        klippy/gcode.py _respond_error of the state message (the reason + klippy.py message_shutdown).
+        """
+        reason = self._shutdown_reason or p.KLIPPER_SHUTDOWN
+        for line in (reason, *p.KLIPPER_SHUTDOWN_TRAILER):
+            self.send(p.KLIPPER_INFO_PREFIX + line)
+        self.send(p.KLIPPER_ERROR_PREFIX + reason)
+        self.send(p.OK)
 
     # -- connections ------------------------------------------------------------------------
     @property
@@ -365,8 +381,7 @@ class VirtualPrinter:
             time.sleep(self.line_time_s)
         if self.halted:
             if self.identity.style == "klipper":
-                self.send(p.KLIPPER_ERROR_PREFIX + p.KLIPPER_SHUTDOWN)
-                self.send(p.OK)
+                self._receive_klipper_shutdown(text)
             return  # Marlin after kill(): nothing answers
         if self.identity.style == "klipper":
             self._receive_klipper(text, conn)
@@ -413,12 +428,33 @@ class VirtualPrinter:
         if command:
             self.execute(command)
 
+    def _receive_klipper_shutdown(self, text: str) -> None:
+        """Klipper after a shutdown: the commands registered before the config (klippy/gcode.py
+        M110, M112, M115 ...) still run, M105 gets ``ok T:0``, everything else is refused."""
+        command = p.strip_comment(text)
+        numbered = _KLIPPER_LINE_NO.match(command)
+        if numbered:
+            command = command[numbered.end():]
+        command = _KLIPPER_CHECKSUM.sub("", command).strip()
+        if not command:
+            return
+        code = command.split()[0].upper()
+        if code in ("M110", "M112", "M115"):
+            self.execute(command)
+        elif code == "M105":
+            self.executed.append(command)
+            self.send(f"{p.OK} T:0")
+        else:
+            self.executed.append(command)
+            self._klipper_refuse()
+
     def _line_fault(self, line_no: int, conn: Connection) -> bool:
         """Fire a one-shot fault planned for this line; True when the line is not run."""
         faults = self.faults
         if faults.fires("fatal_at", line_no):
             if self.identity.style == "klipper":
                 self.halt(p.KLIPPER_HEATER_FAULT)
+                self._klipper_refuse()  # the line arrived after the shutdown
             else:
                 self.send(p.ERROR_PREFIX + p.ERR_THERMAL_RUNAWAY.format(heater=0))
                 self.halt("thermal runaway")
@@ -426,6 +462,7 @@ class VirtualPrinter:
         if faults.fires("reset_at", line_no):
             if self.identity.style == "klipper":
                 self.halt(p.KLIPPER_MCU_LOST)
+                self._klipper_refuse()
             else:
                 self._board_reset()
             return True
@@ -459,6 +496,8 @@ class VirtualPrinter:
         if self.identity.style == "klipper":
             word = command.split()[0].upper() if command.split() else command
             self.send(p.KLIPPER_INFO_PREFIX + p.KLIPPER_UNKNOWN_COMMAND.format(command=word))
+        elif self.identity.key == "prusa" and command[:1].upper() in ("G", "M"):
+            self.send(p.PRUSA_UNKNOWN_CODE.format(letter=command[0].upper(), command=command))
         else:
             self.send(p.ECHO_PREFIX + p.UNKNOWN_COMMAND.format(command=command))
 

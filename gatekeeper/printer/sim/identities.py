@@ -87,8 +87,10 @@ MARLIN = Identity(
     reports_area=True,
     uuid="cede2a2f-41a2-4748-9b12-c55c62f367ff",
     capabilities=_MARLIN_CAPS,
-    banner=("start", "echo:Marlin 2.1.2.1", "echo: Last Updated: 2023-07-13 | Author: (simulated)",
-            "echo:Compiled: Dec 12 2026", "echo: Free Memory: 2873  PlannerBufferBytes: 1152",
+    # MarlinCore.cpp setup(): "start", the reset cause (a DTR reset is an external one) and
+    # "Marlin <version>" bare (SERIAL_ECHOLNPGM), then SERIAL_ECHO_MSG lines; settings.cpp's load.
+    banner=("start", " External Reset", "Marlin 2.1.2.1", "echo: Last Updated: 2023-07-13 | Author: (simulated)",
+            "echo: Compiled: Dec 12 2026", "echo: Free Memory: 2873  PlannerBufferBytes: 1152",
             "echo:V86 stored settings retrieved (725 bytes; crc 58429)"),
     steps_per_mm={"X": 80.0, "Y": 80.0, "Z": 400.0, "E": 93.0},
     hotend_max_c=260.0,
@@ -137,8 +139,8 @@ KLIPPER = Identity(
     uuid="",
     capabilities=(),
     banner=(),  # the pseudo-tty of klippy prints nothing when a host opens it
-    unsupported=frozenset({"M211", "M503", "M92", "M155", "M28", "M29", "M30", "M524", "M862.1", "M862.2",
-                           "M862.3"}),
+    # M28/M29/M30 are known to virtual_sdcard.py, which refuses them ("!! SD write not supported").
+    unsupported=frozenset({"M211", "M503", "M92", "M155", "M524", "M862.1", "M862.2", "M862.3"}),
     steps_per_mm={"X": 80.0, "Y": 80.0, "Z": 400.0, "E": 93.0},
 )
 

@@ -84,8 +84,20 @@ class SdCard:
                 send(f"{entry.name} {entry.stat().st_size}")
         send(p.SD_END_FILE_LIST)
 
+    @property
+    def _klipper(self) -> bool:
+        return self.printer.identity.style == "klipper"
+
+    def _announce_open(self, name: str) -> None:
+        """Marlin 2's announceOpen() (cardreader.cpp): M23 and M28 first say which file they open."""
+        if self.printer.identity.key == "marlin":
+            self.printer.send(p.SD_NOW_FRESH_FILE.format(name=name))
+
     def cmd_M21(self, params: Params) -> None:
         self.mounted = self.folder.is_dir()
+        if self._klipper:  # virtual_sdcard.py cmd_M21: a bare "SD card ok"
+            self.printer.send(p.KLIPPER_SD_CARD_OK)
+            return
         self.printer.send(p.SD_CARD_OK if self.mounted else p.SD_INIT_FAIL)
 
     def cmd_M22(self, params: Params) -> None:
@@ -94,13 +106,21 @@ class SdCard:
         self.printer.send(p.SD_CARD_RELEASED)
 
     def cmd_M23(self, params: Params) -> None:
+        # The firmware names the file as the host spelt it (Marlin: the path's last segment,
+        # Klipper: the word after M23), not as the card stores it.
+        name = params.text.strip()
+        self._announce_open(name)
         path = self._resolve(params.text)
         if path is None or not path.is_file():
-            self.printer.send(p.SD_OPEN_FAILED.format(name=params.text.strip()))
+            if self._klipper:
+                self.printer.error("Unable to open file")  # virtual_sdcard.py cmd_M23
+            else:
+                self.printer.send(p.SD_OPEN_FAILED.format(name=name))
             return
         self._close_reader()
         self.selected, self.size, self.position = path, path.stat().st_size, 0
-        self.printer.send(p.SD_FILE_OPENED.format(name=path.name, size=self.size))
+        opened = p.KLIPPER_FILE_OPENED if self._klipper else p.SD_FILE_OPENED
+        self.printer.send(opened.format(name=name, size=self.size))
         self.printer.send(p.SD_FILE_SELECTED)
 
     def cmd_M24(self, params: Params) -> None:
@@ -121,27 +141,39 @@ class SdCard:
                 self._reader.seek(self.position)
 
     def cmd_M27(self, params: Params) -> None:
-        if self._reader is not None:
+        # Klipper (virtual_sdcard.py cmd_M27) reports a selected file's position, printing or not.
+        if self._reader is not None or (self._klipper and self.selected is not None):
             self.printer.send(p.SD_PRINTING_BYTE.format(done=self.position, total=self.size))
         else:
-            self.printer.send(p.SD_NOT_PRINTING)
+            self.printer.send(p.KLIPPER_NOT_SD_PRINTING if self._klipper else p.SD_NOT_PRINTING)
 
     def cmd_M28(self, params: Params) -> None:
+        if self._klipper:  # virtual_sdcard.py registers M28, M29 and M30 as cmd_error
+            self.printer.error(p.KLIPPER_SD_WRITE_UNSUPPORTED)
+            return
+        name = params.text.strip()
+        self._announce_open(name)
         path = self._resolve(params.text)
         if path is None:
-            self.printer.send(p.SD_OPEN_FAILED.format(name=params.text.strip()))
+            self.printer.send(p.SD_OPEN_FAILED.format(name=name))
             return
         self._writer = open(path, "wb")
         self.saving_name = path.name
-        self.printer.send(p.SD_WRITING_TO_FILE.format(name=path.name))
+        self.printer.send(p.SD_WRITING_TO_FILE.format(name=name))
 
     def cmd_M29(self, params: Params) -> None:
+        if self._klipper:
+            self.printer.error(p.KLIPPER_SD_WRITE_UNSUPPORTED)
+            return
         if self._writer is not None:
             self._writer.close()
             self._writer = None
             self.printer.send(p.SD_DONE_SAVING)
 
     def cmd_M30(self, params: Params) -> None:
+        if self._klipper:
+            self.printer.error(p.KLIPPER_SD_WRITE_UNSUPPORTED)
+            return
         path = self._resolve(params.text)
         if path is not None and path.is_file() and path != self.selected:
             path.unlink()
@@ -155,9 +187,12 @@ class SdCard:
 
     # -- writing and printing -----------------------------------------------------------------
     def write_line(self, command: str) -> None:
-        """One line received while saving (M28): written, not executed."""
+        """One line received while saving (M28): written, not executed.
+
+        As Marlin's and Prusa's CardReader::write_command: the command, then "\\r\\n".
+        """
         assert self._writer is not None
-        self._writer.write(command.encode("latin-1") + b"\n")
+        self._writer.write(command.encode("latin-1") + b"\r\n")
 
     def _close_reader(self) -> None:
         if self._reader is not None:
