@@ -103,6 +103,8 @@ def test_sendable_lines_drop_blank_and_comment_lines_and_keep_order():
     ("name", "expected"),
     [
         ("Marlin 2.1.2.1 (Feb 10 2024 12:00:00)", True),
+        # Marlin 2.0.9.x gcode/queue.cpp flush_and_request_resend prints STR_RESEND and no STR_OK
+        ("Marlin 2.0.9.3 (Dec 24 2021 12:00:00)", None),
         ("Prusa-Firmware 3.13.3 based on Marlin", True),
         ("Klipper", False),
         ("Repetier_1.0.3", False),

@@ -108,8 +108,9 @@ def test_soft_endstops_clamp_after_homing_and_m211_reports_them(session):
     host.command("G1 X500 Y-5 F6000")
     assert printer.motion.position["X"] == 220.0 and printer.motion.position["Y"] == 0.0
     lines = host.command("M211")
-    assert lines[0] == "echo:Soft endstops: On  Min:  X0.00 Y0.00 Z0.00   Max:  X220.00 Y220.00 Z250.00"
-    host.command("M211 S0")
+    # Marlin 2.1 Marlin/src/gcode/host/M211.cpp M211_report (was the 2.0.x one-line "echo:Soft endstops: ...")
+    assert lines == ["  M211 S1 ; ON", "  Min:  X0.00 Y0.00 Z0.00   Max:  X220.00 Y220.00 Z250.00", "ok"]
+    assert host.command("M211 S0") == ["ok"]
     host.command("G1 X500")
     assert printer.motion.position["X"] == 500.0
 

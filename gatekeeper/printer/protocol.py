@@ -86,8 +86,12 @@ ERR_KILLED = "Printer halted. kill() called!"
 ERR_STOPPED = ("Printer stopped due to errors. Fix the error and use M999 to restart. "
                "(Temperature is reset. Set it after restarting)")  # Marlin 2 STR_ERR_STOPPED
 ERR_THERMAL_RUNAWAY = "Thermal Runaway, system stopped! Heater_ID: {heater}"
-SOFT_ENDSTOPS = ("echo:Soft endstops: {state}  Min:  X{min_x:.2f} Y{min_y:.2f} Z{min_z:.2f}   "
-                 "Max:  X{max_x:.2f} Y{max_y:.2f} Z{max_z:.2f}")  # M211
+# M211 alone, Marlin 2.1 (gcode/host/M211.cpp M211_report with forReplay: no heading, no echo:):
+# "  M211 S" digit " ; " ON/OFF, then STR_SOFT_MIN / STR_SOFT_MAX with print_pos. Marlin 2.0.x
+# printed one "echo:Soft endstops: ON  Min: ..." line instead (query.parse_m211 reads both).
+SOFT_ENDSTOPS_STATE = "  M211 S{digit} ; {state}"
+SOFT_ENDSTOPS_LIMITS = ("  Min:  X{min_x:.2f} Y{min_y:.2f} Z{min_z:.2f}   "
+                        "Max:  X{max_x:.2f} Y{max_y:.2f} Z{max_z:.2f}")
 UNKNOWN_COMMAND = 'Unknown command: "{command}"'  # sent as an echo: line, followed by ok
 # Prusa-Firmware (MK3S, messages.cpp MSG_UNKNOWN_CODE "Unknown %c code: %s"): an M or G code it
 # does not know, printed bare (no echo:, no quotes), followed by ok.
@@ -277,8 +281,9 @@ def sendable_lines(lines: Iterable[str]) -> Iterator[str]:
 def ok_follows_resend(firmware_name: str | None) -> bool | None:
     """Whether this firmware follows ``Resend: n`` with an ``ok`` that belongs to the error.
 
-    Marlin (1.1 and 2.x: ``flush_and_request_resend`` ends in ``ok_to_send()``) and Prusa
-    firmware do; Klipper never requests a resend; Repetier, Smoothieware and RepRapFirmware send
+    Marlin (1.1 and early 2.0: ``flush_and_request_resend`` ends in ``ok_to_send()``; 2.1 prints
+    ``STR_OK`` there; the 2.0.9.x ring-buffer queue sends none, so it is None) and Prusa firmware
+    (``FlushSerialRequestResend``: ``"Resend: n"`` then ``"ok"``) do; Klipper never requests a resend; Repetier, Smoothieware and RepRapFirmware send
     no such ok. A host that counts that ok as the acknowledgement of the resent line ends up with
     two lines in flight; a host that waits for it on a firmware that sends none stalls until its
     timeout. None means not known: the host should then tell by timing (an ``ok`` that arrives
@@ -292,6 +297,11 @@ def ok_follows_resend(firmware_name: str | None) -> bool | None:
     if not firmware_name:
         return None
     name = firmware_name.lower()
+    if re.match(r"marlin\s+(?:bugfix-)?2\.0\.9", name):
+        # The ring-buffer queue of Marlin 2.0.9.x (gcode/queue.cpp flush_and_request_resend)
+        # ends after "Resend: n" with no ok; Marlin 2.1 sends it again. Not known for sure per
+        # build: let timing tell.
+        return None
     for word, answer in _OK_AFTER_RESEND:
         if word in name:
             return answer

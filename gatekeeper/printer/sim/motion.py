@@ -161,9 +161,11 @@ class Motion:
     def cmd_M211(self, params: Params) -> None:
         if params.has("S"):
             self.soft_endstops = bool(params.int("S", 1))
+            return  # M211 S<n> sets, only M211 alone reports (M211.cpp)
         x, y, z = self.printer.identity.build_volume_mm
-        self.printer.send(p.SOFT_ENDSTOPS.format(state="On" if self.soft_endstops else "Off", min_x=0.0, min_y=0.0,
-                                                 min_z=0.0, max_x=x, max_y=y, max_z=z))
+        self.printer.send(p.SOFT_ENDSTOPS_STATE.format(digit=int(self.soft_endstops),
+                                                       state="ON" if self.soft_endstops else "OFF"))
+        self.printer.send(p.SOFT_ENDSTOPS_LIMITS.format(min_x=0.0, min_y=0.0, min_z=0.0, max_x=x, max_y=y, max_z=z))
 
     def cmd_M106(self, params: Params) -> None:
         self.fan_speed = max(0, min(255, params.int("S", 255)))
