@@ -65,3 +65,18 @@ def test_klipper_virtual_sdcard_texts(session, tmp_path):
     for code in ("M28 x.gcode", "M29", "M30 part.gcode"):  # cmd_error
         assert host.command(code) == ["!! SD write not supported", "ok"]
     assert (tmp_path / "sd" / "part.gcode").exists()
+
+
+def test_prusa_m27_while_printing_and_paused(session, tmp_path):
+    # prusa3d/Prusa-Firmware Firmware/cardreader.cpp getStatus
+    host, printer = session("prusa")
+    (tmp_path / "sd").mkdir(exist_ok=True)
+    (tmp_path / "sd" / "long.gco").write_text("".join(f"G1 X{i % 2 * 50} F6000\n" for i in range(400)))
+    host.command("M23 long.gco")
+    host.command("M24")
+    lines = [line for line in host.command("M27") if not line.startswith("echo:busy")]
+    assert lines[0] == "long.gco" and lines[1].startswith("SD printing byte ") and lines[2] == "00:00"
+    host.command("M25")
+    assert [line for line in host.command("M27") if not line.startswith("echo:busy")] == ["SD print paused", "ok"]
+    host.command("M524")
+    assert host.command("M27") == ["Not SD printing", "ok"]

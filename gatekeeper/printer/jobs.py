@@ -377,9 +377,21 @@ def make_safe(link: "PrinterLink", *, lift_mm: float = SAFE_LIFT_MM, extruders: 
     return done
 
 
+# Prusa MK3S M27 (Firmware/cardreader.cpp CardReader::getStatus) while paused: no byte counts,
+# one of these lines instead; the print is held, not over.
+_SD_HELD = ("SD print paused", "Print saved")
+
+
 def sd_printing(link: "PrinterLink") -> bool:
-    """True while the printer is printing (or paused in) an SD file: M27 shows ``SD printing byte a/b`` with a < b."""
-    status = parse_sd_status(link.command("M27"))
+    """True while the printer is printing (or paused in) an SD file.
+
+    M27 shows ``SD printing byte a/b`` with a < b (Marlin, Klipper, Prusa), or, on a paused
+    Prusa MK3S, ``SD print paused`` / ``Print saved``.
+    """
+    lines = link.command("M27")
+    if any(line.strip() in _SD_HELD for line in lines):
+        return True
+    status = parse_sd_status(lines)
     return status is not None and status[0] < status[1]
 
 

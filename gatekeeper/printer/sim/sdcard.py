@@ -142,6 +142,17 @@ class SdCard:
 
     def cmd_M27(self, params: Params) -> None:
         # Klipper (virtual_sdcard.py cmd_M27) reports a selected file's position, printing or not.
+        # Prusa MK3S (Firmware/cardreader.cpp getStatus): "SD print paused" while paused, else the
+        # file's name, the bytes and the time printed (hh:mm) on three lines.
+        if self.printer.identity.key == "prusa" and self._reader is not None:
+            if not self.printing:
+                self.printer.send("SD print paused")
+                return
+            assert self.selected is not None
+            self.printer.send(self.selected.name)
+            self.printer.send(p.SD_PRINTING_BYTE.format(done=self.position, total=self.size))
+            self.printer.send("00:00")
+            return
         if self._reader is not None or (self._klipper and self.selected is not None):
             self.printer.send(p.SD_PRINTING_BYTE.format(done=self.position, total=self.size))
         else:
