@@ -275,7 +275,7 @@ class ToolpathSource:
         bounds_mm[0], cell xy_mm, layers from z0_mm every layer_height_mm), which
         analyze_gcode uses; any other grid gets None and the points. O(cells of the layer).
         """
-        from gatekeeper.topology.layers import LayerRaster
+        from gatekeeper.topology.layers import LayerRaster, raster_from_cells
 
         b = self.bounds_mm
         if (grid.x0, grid.y0, grid.z0, grid.xy_mm, grid.layer_height_mm) != (
@@ -283,24 +283,16 @@ class ToolpathSource:
                 or grid.nx > self._nx or grid.ny > self._ny:
             return None
         n = len(self._part_offsets) - 1
-        if not 0 <= i < n:
-            return LayerRaster(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
-        nx = self._nx
-        image = self._layer_image(i)
-        cells = np.flatnonzero(image)
+        image = self._layer_image(i) if 0 <= i < n else None
+        cells = np.flatnonzero(image) if image is not None else np.zeros(0, np.int64)
         if not len(cells):
-            return LayerRaster(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
+            return LayerRaster.empty_layer(i)
         above = np.flatnonzero(image & self._layer_image(i + 1)) if i + 1 < n else np.zeros(0, np.int64)
         below = int(np.count_nonzero(image & self._layer_image(i - 1))) if i > 0 else 0
-        row, col = np.divmod(cells, nx)  # grid rows and columns: the same origin and cell size
-        row0, col0 = int(row[0]) - 1, int(col.min()) - 1  # cells ascend by row
-        h, w = int(row[-1]) - row0 + 2, int(col.max()) - col0 + 2
-        filled = np.zeros((h, w), dtype=bool)
-        filled[row - row0, col - col0] = True
-        band_row, band_col = np.divmod(above, nx)
         points = len(cells) + len(above) + below  # what points_in would have returned
         self.points_yielded += points
-        return LayerRaster(i, row0, col0, filled, band_row * grid.nx + band_col, points)
+        # grid rows and columns: this source's images share the grid's origin and cell size
+        return raster_from_cells(i, *np.divmod(cells, self._nx), *np.divmod(above, self._nx), grid.nx, points)
 
     def view_points(self, budget: int, rng: np.random.Generator) -> np.ndarray:
         """`budget` points on the part's bead centrelines, for a 3D view: (budget, 3) mm (0 without beads).

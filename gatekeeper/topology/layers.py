@@ -19,7 +19,7 @@ import numpy as np
 
 from gatekeeper.errors import ResolutionError
 
-__all__ = ["LayerGrid", "LayerRaster", "rasterise_layer", "slab_points", "MAX_CELLS_PER_LAYER"]
+__all__ = ["LayerGrid", "LayerRaster", "rasterise_layer", "raster_from_cells", "slab_points", "MAX_CELLS_PER_LAYER"]
 
 # 64 Mi cells per layer: a (ny, nx) int32 label image of that size is 256 MiB, about the most a
 # streaming pass can hold several of within the 1 GiB budget. Beyond it the resolution is
@@ -173,6 +173,11 @@ class LayerRaster:
     def empty(self) -> bool:
         return self.filled.size == 0
 
+    @classmethod
+    def empty_layer(cls, i: int) -> "LayerRaster":
+        """Layer i without points: a (0, 0) image and no band."""
+        return cls(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
+
 
 def rasterise_layer(points: np.ndarray, grid: LayerGrid, i: int) -> LayerRaster:
     """Rasterise the points of layer i's slab into its cropped occupancy image.
@@ -205,7 +210,7 @@ def rasterise_layer(points: np.ndarray, grid: LayerGrid, i: int) -> LayerRaster:
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
-        return LayerRaster(i, 0, 0, np.zeros((0, 0), dtype=bool), np.zeros(0, dtype=np.int64), 0)
+        return LayerRaster.empty_layer(i)
     inv = 1.0 / grid.xy_mm
     # Truncation is floor for the non-negative offsets of points inside the grid; the clip
     # catches float rounding at the edges (a point at xmax is in cell nx-1 by construction).
@@ -213,17 +218,39 @@ def rasterise_layer(points: np.ndarray, grid: LayerGrid, i: int) -> LayerRaster:
     row = ((pts[:, 1] - grid.y0) * inv).astype(np.int64)
     np.clip(col, 0, grid.nx - 1, out=col)
     np.clip(row, 0, grid.ny - 1, out=row)
+    in_band = pts[:, 2] >= grid.band_below_top(i)
+    return raster_from_cells(i, row, col, row[in_band], col[in_band], grid.nx, len(pts))
+
+
+def raster_from_cells(i: int, row: np.ndarray, col: np.ndarray, band_row: np.ndarray, band_col: np.ndarray,
+                      nx_cells: int, points: int) -> LayerRaster:
+    """Layer i's cropped raster from the grid cells its points fall in.
+
+    Parameters
+    ----------
+    row, col : ndarray, shape (k,) int
+        Grid row and column of each point (repeats allowed), k > 0.
+    band_row, band_col : ndarray, shape (b,) int
+        Those of the points in the upper overlap band (a subset of the cells above).
+    nx_cells : int
+        Columns of the grid (band_up is flat row * nx + col).
+    points : int
+        What LayerRaster.points reports.
+
+    Notes
+    -----
+    O(k + cells of the crop): two scatters into the crop (the occupancy and the band's cells).
+    """
     row0, col0 = int(row.min()) - 1, int(col.min()) - 1
     h, w = int(row.max()) - row0 + 2, int(col.max()) - col0 + 2
-    local = (row - row0) * w + (col - col0)  # (k,) flat index into the crop
     filled = np.zeros(h * w, dtype=bool)
-    filled[local] = True
+    filled[(row - row0) * w + (col - col0)] = True
     # The band's distinct cells, by marking rather than sorting: O(crop) beats O(b log b) here.
     band = np.zeros(h * w, dtype=bool)
-    band[local[pts[:, 2] >= grid.band_below_top(i)]] = True
+    band[(band_row - row0) * w + (band_col - col0)] = True
     br, bc = np.divmod(np.flatnonzero(band), w)
-    band_up = (br + row0) * grid.nx + (bc + col0)
-    return LayerRaster(i, row0, col0, filled.reshape(h, w), band_up, len(pts))
+    band_up = (br + row0) * nx_cells + (bc + col0)
+    return LayerRaster(i, row0, col0, filled.reshape(h, w), band_up, points)
 
 
 def slab_points(source, grid: LayerGrid, i: int) -> np.ndarray:
