@@ -288,12 +288,16 @@ class Queue:
 
     # -- reading ---------------------------------------------------------------------------
 
+    def _job(self, job_id: int) -> JobRecord:
+        """The job's record, without its transitions (the caller holds the lock); QueueError if none."""
+        row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
+        if row is None:
+            raise QueueError(f"no job {job_id}", str(self.root))
+        return self._record(row)
+
     def get(self, job_id: int, *, transitions: bool = True) -> JobRecord:
         with self._lock:
-            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
-            if row is None:
-                raise QueueError(f"no job {job_id}", str(self.root))
-            record = self._record(row)
+            record = self._job(job_id)
             if transitions:
                 record.transitions = self._transitions(record.id)
         return record
@@ -386,7 +390,7 @@ class Queue:
             with self._transaction():
                 target = self._find_duplicate(entries) if state == "queued" else None
                 if target is not None:
-                    job = self._record(self._db.execute("SELECT * FROM jobs WHERE id = ?", (target,)).fetchone())
+                    job = self._job(target)
                     moves = []
                     for entry, (_role, path) in zip(entries, files):
                         rel = f"duplicates/{int(now * 1000)}-{safe_name(entry.name)}"
@@ -441,10 +445,7 @@ class Queue:
         now = time.time()
         with self._lock:
             with self._transaction():
-                row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
-                if row is None:
-                    raise QueueError(f"no job {job_id}", str(self.root))
-                job = self._record(row)
+                job = self._job(job_id)
                 if expect is not None and job.state not in set(expect):
                     raise StateConflict(f"job {job_id} is {job.state}, not {'/'.join(sorted(set(expect)))}")
                 moves = []
@@ -465,10 +466,7 @@ class Queue:
         """Set JobRecord fields without a state change (stream progress, a cancel request)."""
         with self._lock:
             with self._transaction():
-                row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
-                if row is None:
-                    raise QueueError(f"no job {job_id}", str(self.root))
-                job = self._record(row)
+                job = self._job(job_id)
                 data = {name: getattr(job, name) for name in _DATA_FIELDS}
                 data = _jsonable(data)
                 data.update(_jsonable(fields))
@@ -558,8 +556,7 @@ class Queue:
                     # a submission whose file disappeared before it was claimed (deleted by its owner)
                     to_state, reason = "failed", f"{reason}; but {', '.join(missing)} vanished before it was claimed"
                 with self._transaction():
-                    row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
-                    job = self._record(row)
+                    job = self._job(job_id)
                     data = _jsonable({name: getattr(job, name) for name in _DATA_FIELDS})
                     data.update(fields)
                     folder = job.folder
