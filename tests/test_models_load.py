@@ -298,6 +298,10 @@ def _assert_one_line(exc_info, path, *words):
     ("cut.stl.gz", gzip.compress(_stl_binary(CUBE_V, CUBE_F))[:-30], ["gzip"]),
     ("what.xyz", b"1 2\n3 4\n", ["no line holds three numbers"]),
     ("gap.xyz", b"1 2 3\n3 4\n5 6 7\n", ["fewer than 3"]),
+    ("blank-then-gap.xyz", b"1 2 3\n\n3 4\n5 6 7\n", ["point line 3 has fewer than 3"]),  # its line in the file
+    ("short.obj", b"v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", ["OBJ vertex line 2 has fewer than 3"]),
+    ("blankv.obj", b"v 0 0 0\nv \nv 0 1 0\nf 1 2 3\n", ["OBJ vertex line 2 has fewer than 3"]),  # not skipped
+    ("shortrow.off", b"OFF\n3 1 0\n0 0 0\n1 0\n0 1 0\n3 0 1 2\n", ["OFF vertex row 2 has fewer than 3"]),
     ("model.step", b"ISO-10303-21;", ["unknown model format"]),
     ("noise.bin", bytes(np.random.default_rng(5).integers(0, 256, 999, dtype=np.uint8)), ["unknown model format"]),
 ])

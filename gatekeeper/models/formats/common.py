@@ -124,6 +124,27 @@ def first_three(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return np.stack([flat[start], flat[start + 1], flat[start + 2]], axis=1)
 
 
+def xyz_rows(block: bytes, rows: str, first_row: int = 1, *, skip_blank: bool = False) -> np.ndarray:
+    """x y z of each line of `block` (extra numbers ignored), as (n, 3) float64.
+
+    `rows` names the lines in errors ("OBJ vertex line", "point line"); `first_row` is the
+    number of the block's first line. Raises ModelError when a line holds fewer than three
+    numbers (a blank one too, unless `skip_blank`: a mesh's vertex lines are numbered by the
+    faces, a point file's blank lines are nothing) or a token is not a number. O(len(block)).
+    """
+    counts = tokens_per_line(block)
+    short = (counts < 3) & (counts > 0) if skip_blank else counts < 3
+    if np.any(short):  # numbered among all the block's lines, blank ones included
+        raise ModelError(f"{rows} {first_row + int(np.argmax(short))} has fewer than 3 numbers")
+    if skip_blank:
+        counts = counts[counts > 0]
+    try:
+        flat = np.array(block.split(), dtype=np.float64)
+    except ValueError:
+        raise ModelError(f"a coordinate of the {rows}s is not a number") from None
+    return first_three(flat, counts)
+
+
 def parse_table(block: bytes, dtype=np.float64, what: str = "rows") -> np.ndarray:
     """Whitespace-separated numbers, one row per line, as an (n, columns) array (numpy's C parser).
 

@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, first_three, tokens_per_line, triangulate_polygons
+from gatekeeper.models.formats.common import RawMesh, tokens_per_line, triangulate_polygons, xyz_rows
 
 __all__ = ["parse_obj"]
 
@@ -52,7 +52,7 @@ def parse_obj(data: bytes, *, points_only: bool = False) -> RawMesh:
             skipped += 1
     if not vertex_lines:
         raise ModelError("OBJ file has no vertices")
-    vertices = _first_three(vertex_lines)
+    vertices = xyz_rows(b"\n".join(vertex_lines), "OBJ vertex line")  # the n-th "v" line; w, colours ignored
     notes = []
     if skipped:
         notes.append(f"ignored {skipped} line/point elements")
@@ -73,16 +73,3 @@ def parse_obj(data: bytes, *, points_only: bool = False) -> RawMesh:
     absolute[flat == 0] = -1
     triangles = triangulate_polygons(absolute, counts, notes)
     return RawMesh(vertices, triangles, "obj", notes=notes)
-
-
-def _first_three(lines: list[bytes]) -> np.ndarray:
-    """x y z of each "v" line; extra columns (w, or vertex colours) are ignored."""
-    block = b"\n".join(lines)
-    counts = tokens_per_line(block)
-    try:
-        flat = np.array(block.split(), dtype=np.float64)
-    except ValueError:
-        raise ModelError("OBJ vertex coordinate is not a number") from None
-    if np.any(counts < 3):
-        raise ModelError(f"OBJ vertex line {int(np.argmax(counts < 3)) + 1} has fewer than 3 coordinates")
-    return first_three(flat, counts)

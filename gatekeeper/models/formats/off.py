@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, first_three, tokens_per_line, triangulate_polygons
+from gatekeeper.models.formats.common import RawMesh, tokens_per_line, triangulate_polygons, xyz_rows
 
 __all__ = ["parse_off"]
 
@@ -56,15 +56,7 @@ def parse_off(data: bytes, *, points_only: bool = False) -> RawMesh:
     if len(lines) - body > n_vertices + n_faces:
         raise ModelError(f"OFF counts say {n_vertices} vertices and {n_faces} faces, but "
                          f"{len(lines) - body - n_vertices - n_faces} more rows follow")
-    vertex_block = b"\n".join(lines[body:body + n_vertices])
-    v_counts = tokens_per_line(vertex_block)
-    try:
-        v_flat = np.array(vertex_block.split(), dtype=np.float64)
-    except ValueError:
-        raise ModelError("OFF vertex coordinate is not a number") from None
-    if np.any(v_counts < 3):
-        raise ModelError("an OFF vertex row has fewer than 3 coordinates")
-    vertices = first_three(v_flat, v_counts)
+    vertices = xyz_rows(b"\n".join(lines[body:body + n_vertices]), "OFF vertex row")
     kind = "off"
     if points_only or n_faces == 0:
         if not points_only:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, first_three, parse_table, tokens_per_line
+from gatekeeper.models.formats.common import RawMesh, parse_table, xyz_rows
 
 __all__ = ["parse_points"]
 
@@ -59,14 +59,6 @@ def parse_points(data: bytes, *, points_only: bool = True) -> RawMesh:
     except ModelError as exc:
         if "columns" in exc.problem and "need" in exc.problem:
             raise
-        counts = tokens_per_line(body)
-        counts = counts[counts > 0]
-        if np.any(counts < 3):
-            raise ModelError(f"point line {skip + int(np.argmax(counts < 3)) + 1} has fewer than 3 numbers") from None
-        try:
-            flat = np.array(body.split(), dtype=np.float64)
-        except ValueError:
-            raise ModelError("a point coordinate is not a number") from None
-        vertices = first_three(flat, counts)
+        vertices = xyz_rows(body, "point line", first_row=skip + 1, skip_blank=True)
     notes = [f"skipped {skip} header lines"] if skip else []
     return RawMesh(np.ascontiguousarray(vertices), None, "xyz", notes=notes)
