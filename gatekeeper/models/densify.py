@@ -133,6 +133,8 @@ class MeshSource:
         self._tail = None  # (z_from, z_to, (k, 3) points with z in [z_from, z_to)) of the last slab
         self._chunk = None  # with layers: (z_from, z_to, (k, 3) points with z in [z_from, z_to), their z)
         self._chunk_layers = 1  # layers in the next chunk
+        self._cell_chunk = None  # with layers: the cells of a chunk of layers, for `layer_raster`
+        self._cell_layers = 1  # layers in the next cell chunk
         order = np.argsort(vertices[:, 2])  # any order among equal z will do
         self._vertices = vertices[order]  # (v, 3) ascending z, for the vertices of a slab
         self._vz = self._vertices[:, 2]
@@ -434,9 +436,7 @@ class MeshSource:
                 top = max(z_hi, z_lo + self._chunk_layers * self._layers[1])
                 kept = np.compress(chunk[3] >= z_lo, chunk[2], axis=0)  # (k1, 3)
                 points = np.concatenate([kept, self._compute(chunk[1], top)])
-                per_layer = len(points) / max((top - z_lo) / self._layers[1], 1.0)
-                cap = min(16, max(1, (_CHUNK_POINTS // 4) / max(per_layer, 1.0)))
-                self._chunk_layers = int(min(2 * self._chunk_layers, cap))
+                self._chunk_layers = _grown(self._chunk_layers, len(points), (top - z_lo) / self._layers[1])
             else:  # a jump (the first query, or a later pass re-reading a few layers): the slab only
                 top = z_hi
                 points = self._compute(z_lo, top)
@@ -445,11 +445,129 @@ class MeshSource:
         z = chunk[3]
         return np.compress((z >= z_lo) & (z < z_hi), chunk[2], axis=0)  # a copy: the caller may write to it
 
+    def layer_raster(self, grid, i: int):
+        """Layer i's LayerRaster made from the samples' cells, or None for a grid this source was not laid for.
+
+        Exactly ``rasterise_layer(self.points_in(*grid.slab(i)), grid, i)`` (the same crop,
+        cells, upper band and point count, and points_yielded grows as much), without making
+        or copying the slab's (k, 3) points: the analysis' pipeline asks this first.
+
+        Parameters
+        ----------
+        grid : LayerGrid
+            Must have the z0, layer height and overlap given as `layers` (else None: the
+            pipeline then reads `points_in`); its xy origin and cell size may be any.
+        i : int
+            The layer number.
+
+        Notes
+        -----
+        The points of a chunk of layers are made once (as `points_in` makes them) and turned
+        into grid cells, grouped by the z interval each lies in: the overlap bands
+        [B_b - o / 2, B_b + o / 2) and the cores between them. Layer i is then bands i and
+        i + 1 and core i, one contiguous run, and its upper band is band i + 1: a band's
+        points are neither selected twice nor rasterised twice. The intervals' faces are the
+        grid's own floats (slab, band_below_top) and a point's interval is decided by the
+        same comparisons, so the sets are those of `points_in`. Chunks grow going up as in
+        `points_in`; a query elsewhere (a later pass re-reading a layer) makes only its slab.
+        """
+        from gatekeeper.topology.layers import LayerRaster, raster_from_cells
+
+        if self._layers is None or self._layers != (grid.z0, grid.layer_height_mm, grid.overlap_mm):
+            return None
+        chunk = self._cells_for(grid, i)
+        if chunk is None:
+            return None
+        first, offsets, row, col = chunk[1], chunk[3], chunk[4], chunk[5]
+        start, band, stop = (int(offsets[2 * (i - first) + k]) for k in (0, 2, 3))  # band i .. band i + 1
+        self.points_yielded += stop - start
+        if stop == start:
+            return LayerRaster.empty_layer(i)
+        return raster_from_cells(i, row[start:stop], col[start:stop], row[band:stop], col[band:stop], grid.nx,
+                                 stop - start)
+
+    def _cells_for(self, grid, i: int):
+        """The cell chunk holding layer i, made or extended first if need be; None if the grid's faces disorder.
+
+        A chunk is (xy key, first layer, last layer + 1, offsets, row, col): the cells (row,
+        col int32 arrays, shape (k,)) of the points with z in [B_first - o / 2, B_last + o / 2),
+        grouped by interval, interval k (band first + k / 2 for even k, else the core above
+        it) being row[offsets[k]:offsets[k + 1]].
+        """
+        key = (grid.x0, grid.y0, grid.xy_mm, grid.nx, grid.ny)
+        chunk = self._cell_chunk
+        if chunk is not None and chunk[0] == key and chunk[1] <= i < chunk[2]:
+            return chunk
+        if chunk is not None and chunk[0] == key and chunk[1] <= i == chunk[2]:
+            # Going up: keep band i (the chunk's top interval), add the layers above it.
+            last = i + self._cell_layers
+            edges = _interval_faces(grid, i, last)
+            if edges is None:
+                return None
+            offsets, row, col = self._cells(edges[1:], grid)
+            top = int(chunk[3][-2])
+            offsets = np.concatenate([[0], offsets + (int(chunk[3][-1]) - top)])
+            row, col = np.concatenate([chunk[4][top:], row]), np.concatenate([chunk[5][top:], col])
+            self._cell_layers = _grown(self._cell_layers, len(row), last - i)
+        else:  # a jump: layer i alone
+            last = i + 1
+            edges = _interval_faces(grid, i, last)
+            if edges is None:
+                return None
+            offsets, row, col = self._cells(edges, grid)
+            self._cell_layers = 1
+        chunk = self._cell_chunk = (key, i, last, offsets, row, col)
+        return chunk
+
+    def _cells(self, edges: list[float], grid):
+        """The grid cells of the points with z in [edges[0], edges[-1]), grouped by the interval between edges.
+
+        Parameters
+        ----------
+        edges : list of float, ascending, mm
+        grid : LayerGrid
+            Its xy origin, cell size and counts give the cells (as rasterise_layer computes them).
+
+        Returns
+        -------
+        offsets : ndarray, shape (len(edges),) int64
+            Interval k's cells are row[offsets[k]:offsets[k + 1]], col[...] (in the order made).
+        row, col : ndarray, shape (k,) int32
+        """
+        faces = np.asarray(edges)
+        bins, rows, cols = [], [], []
+        for part in self._parts(edges[0], edges[-1], self._level_lines):
+            if isinstance(part, tuple):  # level lines: one z per line, so one interval per line
+                z, count, fraction, ends = part
+                bins.append(np.repeat(np.searchsorted(faces, z, side="right").astype(np.int16), count))
+                x, y = (_on_lines(*ends[a], count, fraction) for a in range(2))
+            else:
+                bins.append(np.searchsorted(faces, part[:, 2], side="right").astype(np.int16))
+                x, y = part[:, 0], part[:, 1]
+            rows.append(_cell_index(y, grid.y0, grid.xy_mm, grid.ny))
+            cols.append(_cell_index(x, grid.x0, grid.xy_mm, grid.nx))
+        # searchsorted "right" counts the faces <= z: 1 for the first interval. A stable sort of
+        # the small int is a radix sort, O(k).
+        bins = np.concatenate(bins)
+        order = np.argsort(bins, kind="stable")
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(bins, minlength=len(edges))[1:len(edges)])])
+        return offsets, np.concatenate(rows)[order], np.concatenate(cols)[order]
+
     def _compute(self, z_lo: float, z_hi: float) -> np.ndarray:
         """The points of [z_lo, z_hi) made from scratch, shape (k, 3) mm."""
+        parts = list(self._parts(z_lo, z_hi, self._level_samples))
+        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+
+    def _parts(self, z_lo: float, z_hi: float, levels):
+        """The points of [z_lo, z_hi) in batches: the vertices (a view), grid rows, level lines, edges.
+
+        Yields (k, 3) float arrays, mm, except for the steep triangles' level lines, which are
+        ``levels(tri, z_lo, z_hi)`` for each batch `tri` (`_level_samples` for points,
+        `_level_lines` for the cells of `layer_raster`).
+        """
         a = int(np.searchsorted(self._vz, z_lo, side="left"))
         b = int(np.searchsorted(self._vz, z_hi, side="left"))
-        parts = [self._vertices[a:b]]
+        yield self._vertices[a:b]
         triangles = self.crossing(z_lo, z_hi)
         if len(triangles):
             # Batches sized by an upper bound of their samples keep the temporaries bounded.
@@ -458,23 +576,22 @@ class MeshSource:
             cuts = np.searchsorted(cumulative, np.arange(_CHUNK_POINTS, int(cumulative[-1]), _CHUNK_POINTS)) + 1
             cuts = np.unique(np.concatenate([[0], np.minimum(cuts, len(triangles)), [len(triangles)]]))
             for start, stop in zip(cuts[:-1], cuts[1:]):
-                parts.append(self._samples(triangles[start:stop], z_lo, z_hi))
+                yield self._samples(triangles[start:stop], z_lo, z_hi)
         steep = self.crossing(z_lo, z_hi, steep=True)
         if len(steep):
             # Level lines in the slab per triangle: about slab height / z_step, each a short row.
             per_mm = (1 / self.z_step_mm if self._layers is None
                       else self._per_layer[steep] / self._layers[1])  # lines per mm of z
-            levels = np.floor((np.minimum(self._level_zmax[steep], z_hi) - np.maximum(self._level_zmin[steep], z_lo))
-                              * per_mm) + 2
-            cumulative = np.cumsum(levels)
+            lines = np.floor((np.minimum(self._level_zmax[steep], z_hi) - np.maximum(self._level_zmin[steep], z_lo))
+                             * per_mm) + 2
+            cumulative = np.cumsum(lines)
             per_batch = max(1, _CHUNK_POINTS // 64)  # rows per batch; a row holds a few dozen samples
             cuts = np.searchsorted(cumulative, np.arange(per_batch, int(cumulative[-1]), per_batch)) + 1
             cuts = np.unique(np.concatenate([[0], np.minimum(cuts, len(steep)), [len(steep)]]))
             for start, stop in zip(cuts[:-1], cuts[1:]):
-                parts.append(self._level_samples(steep[start:stop], z_lo, z_hi))
+                yield levels(steep[start:stop], z_lo, z_hi)
             if self._layers is not None:
-                parts.append(self._edge_samples(steep, z_lo, z_hi))
-        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+                yield self._edge_samples(steep, z_lo, z_hi)
 
     def _samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
         """Grid points V + (i / n1) e1 + (j / n2) e2 with i / n1 + j / n2 <= 1, and the far edge, in the slab.
@@ -521,8 +638,29 @@ class MeshSource:
                            np.concatenate([last, self._n3[tri]]), z_lo, z_hi, pad)
 
     def _level_samples(self, tri: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
-        """Samples of steep triangles on the level lines z = k * z_step inside [z_lo, z_hi).
+        """Samples of steep triangles on their level lines inside [z_lo, z_hi), shape (k, 3) mm (`_level_lines`)."""
+        z, count, fraction, ends = self._level_lines(tri, z_lo, z_hi)
+        out = np.empty((len(fraction), 3))  # (k, 3)
+        for a in range(2):
+            out[:, a] = _on_lines(*ends[a], count, fraction)
+        out[:, 2] = np.repeat(z, count)
+        return out
 
+    def _level_lines(self, tri: np.ndarray, z_lo: float, z_hi: float):
+        """The level lines z = k * z_step of steep triangles inside [z_lo, z_hi), and where their points lie.
+
+        Returns
+        -------
+        z, count : ndarray, shape (rows,) float and int
+            Each line's level (mm) and number of points.
+        fraction : ndarray, shape (k,) float
+            Each point's place along its line, 0 .. 1 (the lines' points in turn).
+        ends : list of two (start, span) pairs of ndarray, shape (rows,)
+            x, then y, of each line's first end and its span to the other end, mm: a point is
+            ``_on_lines(start, span, count, fraction)``.
+
+        Notes
+        -----
         With layers the levels are z0 + (b + j / m) dz instead (m per triangle), the lines'
         points min(2 (xy_step - reach), xy_step) apart (`_init_levels`), and a small triangle's line is one
         point, its end on the low-high edge.
@@ -540,11 +678,14 @@ class MeshSource:
             k_last = np.floor(np.minimum(z_high, z_hi) / h + 1e-9).astype(np.int64)
         else:
             # Line k of a triangle with m lines per layer: B_b + j dz / m, b = k // m, j = k % m.
-            # One spare line each side; the exact filter below decides.
+            # The lines' z and these bounds differ from exact by a few ulps of z, far inside the
+            # margin (in lines), so no line the exact filter below keeps is left out; a margin of
+            # whole lines made three candidates per line kept on the dragon.
             z0, dz, _ = self._layers
             m = self._per_layer[tri]
-            k_first = np.floor((np.maximum(z_low, z_lo) - z0) / dz * m).astype(np.int64) - 1
-            k_last = np.floor((np.minimum(z_high, z_hi) - z0) / dz * m).astype(np.int64) + 1
+            margin = 1e-9 * (1 + (abs(z0) + abs(z_lo) + abs(z_hi)) / dz * m)  # (t,) lines
+            k_first = np.ceil((np.maximum(z_low, z_lo) - z0) / dz * m - margin).astype(np.int64)
+            k_last = np.floor((np.minimum(z_high, z_hi) - z0) / dz * m + margin).astype(np.int64)
         per_tri = np.maximum(k_last - k_first + 1, 0)
         row_tri = np.repeat(tri, per_tri)  # (rows,) triangle of each level line
         k = np.arange(len(row_tri)) - np.repeat(np.cumsum(per_tri) - per_tri, per_tri) + np.repeat(k_first, per_tri)
@@ -577,16 +718,59 @@ class MeshSource:
             gaps = np.ceil(length / self._line_step[t] - 1e-9).astype(np.int64)
             gaps[self._single[t]] = 0  # small triangles: the line's first end is enough
         count = gaps + 1
-        out = np.empty((int(count.sum()), 3))  # (k, 3)
-        # Per-line values are expanded to the line's points with np.repeat (a sequential copy)
-        # rather than gathered through a (k,) line index: the same values, about half the time.
-        j = np.arange(len(out)) - np.repeat(np.cumsum(count) - count, count)  # (k,) point on its line
+        j = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)  # (k,) point on its line
         fraction = j / np.repeat(np.maximum(gaps, 1), count)
-        for a in range(2):
-            start, span = ends[a]
-            out[:, a] = np.repeat(start, count) + fraction * np.repeat(span, count)
-        out[:, 2] = np.repeat(z, count)
-        return out
+        return z, count, fraction, ends
+
+
+def _on_lines(start: np.ndarray, span: np.ndarray, count: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """One coordinate of the lines' points, start + fraction * span per point: shape (k,) mm.
+
+    Per-line values are expanded to the line's points with np.repeat (a sequential copy)
+    rather than gathered through a (k,) line index: the same values, about half the time.
+    """
+    return np.repeat(start, count) + fraction * np.repeat(span, count)
+
+
+def _grown(layers: int, points: int, chunk_layers: float) -> int:
+    """Layers in the next chunk going up: twice the last, up to about _CHUNK_POINTS / 4 points and 16 layers.
+
+    `points` were made for the last chunk's `chunk_layers` layers.
+    """
+    per_layer = points / max(chunk_layers, 1.0)
+    cap = min(16, max(1, (_CHUNK_POINTS // 4) / max(per_layer, 1.0)))
+    return int(min(2 * layers, cap))
+
+
+def _interval_faces(grid, first: int, last: int) -> list[float] | None:
+    """The faces of bands first .. last and the cores between them, ascending z, mm; None if they are not.
+
+    [slab(first)[0], slab(first - 1)[1], slab(first + 1)[0], ..., slab(last - 1)[1]]: band b is
+    [B_b - o / 2, B_b + o / 2), as the grid's own methods compute its faces, so a point is on
+    the same side of each face as `points_in` and rasterise_layer put it. None (the caller
+    falls back to points) if those floats are not strictly ascending or band_below_top(b - 1)
+    is not slab(b)[0].
+    """
+    faces = []
+    for b in range(first, last + 1):
+        low = grid.slab(b)[0]
+        if b > first and grid.band_below_top(b - 1) != low:
+            return None
+        faces += [low, grid.slab(b - 1)[1]]
+    return faces if all(a < b for a, b in zip(faces, faces[1:])) else None
+
+
+def _cell_index(coordinate: np.ndarray, origin: float, cell_mm: float, cells: int) -> np.ndarray:
+    """Grid column (or row) of each x (or y), shape (k,) int32, as rasterise_layer computes it.
+
+    rasterise_layer truncates (x - x0) / r to an integer, then clips it to [0, cells - 1];
+    clipping the float first and then truncating gives the same integers (truncation is
+    monotone and maps 0 and cells - 1 to themselves) and fits int32: half the bytes to
+    sort and crop.
+    """
+    offset = (coordinate - origin) * (1.0 / cell_mm)
+    np.clip(offset, 0, cells - 1, out=offset)
+    return offset.astype(np.int32)
 
 
 def _reaching(zmin: np.ndarray, zmax: np.ndarray, running: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
