@@ -95,6 +95,7 @@ def analyze_model(
     supports: bool = False,
     points_only: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    workers: int | None = None,
 ) -> AnalysisOutcome:
     """Analyse a loaded model at a printer resolution and judge it.
 
@@ -117,6 +118,11 @@ def analyze_model(
         densification, no mesh containment, no manifold3d reference.
     progress : callable(layers_done, layers_total) or None
         Called as layers are processed.
+    workers : int or None
+        Processes for the layer stream (topology.parallel): None picks one per core (at most
+        MAX_WORKERS) for a model big enough to pay for the forks, 1 for a small one; 1 runs
+        in this process only. Any number gives the same report. Forking needs a process with
+        one thread; from any other, the analysis runs in this process.
 
     Returns
     -------
@@ -153,9 +159,10 @@ def analyze_model(
     grid = LayerGrid.covering(bounds, resolution.xy_mm, resolution.layer_height_mm, resolution.overlap_mm)
 
     t_topo = time.perf_counter()  # the analysis time includes building the densified source and containment
-    source, inside, inside_method = _make_source(placed, resolution, grid)
+    n_workers = _workers_for(workers, placed, grid)
+    source, inside, inside_method, parts = _make_source(placed, resolution, grid, parallel=n_workers > 1)
     topology = run_topology(source, grid, inside=inside, homology=homology, persistence=persistence,
-                            progress=progress)
+                            progress=progress, workers=n_workers, parts=parts)
     t_analysis = time.perf_counter() - t_topo
 
     t_ref = time.perf_counter()
@@ -169,7 +176,7 @@ def analyze_model(
     report = AnalysisReport(
         schema=SCHEMA_ANALYSIS,
         gatekeeper_version=__version__,
-        model=_model_info(placed, bounds, source, densified=inside is not None),
+        model=_model_info(placed, bounds, source, densified=inside is not None, points_read=topology.points_read),
         resolution=resolution,
         layers=grid.n_layers,
         homology=homology,
@@ -199,6 +206,7 @@ def analyze_file(
     progress: Callable[[int, int], None] | None = None,
     profile: Any = None,
     gcode_checks: bool = False,
+    workers: int | None = None,
 ) -> AnalysisOutcome:
     """Load a model file (or hand a G-code file to the toolpath analysis) and analyse it.
 
@@ -220,6 +228,8 @@ def analyze_file(
         For G-code: run the safety checks even without a profile (refused commands such as
         M500 and truncation need no printer). `gatekeeper analyze` sets it; the daemon leaves
         it off because it runs `check_gcode` itself with its config's allow list.
+    workers : int or None
+        See `analyze_model` (models only; G-code is analysed in this process).
 
     Returns
     -------
@@ -248,7 +258,7 @@ def analyze_file(
     t_load = time.perf_counter() - t_start
     prefetch.join()
     outcome = analyze_model(model, resolution, homology=homology, persistence=persistence, supports=supports,
-                            points_only=points_only, progress=progress)
+                            points_only=points_only, progress=progress, workers=workers)
     timings = outcome.report.timings_s.model_copy(update={"load": t_load,
                                                           "total": time.perf_counter() - t_start})
     outcome.report = outcome.report.model_copy(update={"timings_s": timings})
@@ -416,12 +426,36 @@ def _check_grid_size(bounds_mm: np.ndarray, resolution: Resolution, path: str | 
         )
 
 
-def _make_source(model: "LoadedModel", resolution: Resolution, grid=None):
-    """(source, inside callable or None, inside_method) for a placed model; `grid` the LayerGrid it is read on."""
+# A split analysis forks a process per part and merges the parts' graphs: a few ms each, which
+# a small model (the bundled samples: a few thousand triangles, ~0.1 s) never earns back.
+# Measured with benchmarks/bench_analysis.py (the dragon: 437k vertices, 871k faces).
+_PARALLEL_MIN_ITEMS = 100_000  # vertices + faces
+_PARALLEL_MIN_LAYERS = 16
+
+
+def _workers_for(requested: int | None, model: "LoadedModel", grid) -> int:
+    """Processes for this job: `requested` (capped to what forking allows), or by its size."""
+    from gatekeeper.topology.parallel import usable_workers
+
+    n = usable_workers(requested)
+    if requested is None:
+        items = len(model.vertices) + (len(model.faces) if model.is_mesh else 0)
+        if items < _PARALLEL_MIN_ITEMS or grid.n_layers < _PARALLEL_MIN_LAYERS:
+            return 1
+    return n
+
+
+def _make_source(model: "LoadedModel", resolution: Resolution, grid=None, *, parallel: bool = False):
+    """(source, inside callable or None, inside_method, parts or None) for a placed model.
+
+    `grid` is the LayerGrid it is read on. With `parallel`, a mesh comes as MeshParts (each
+    process builds the sampling and containment of its own layers) and a source and inside
+    mask that build the whole mesh's only if a later pass reads them.
+    """
     if not model.is_mesh:
         from gatekeeper.topology.source import PointCloudSource
 
-        return PointCloudSource(model.vertices), None, "point-cloud"
+        return PointCloudSource(model.vertices), None, "point-cloud", None
     from gatekeeper.models.containment import MeshContainment
     from gatekeeper.models.densify import MeshSource
 
@@ -431,10 +465,15 @@ def _make_source(model: "LoadedModel", resolution: Resolution, grid=None):
     # (the middle of its band) does it, with about half the samples (8.2 M instead of 14.9 M on
     # the dragon at 0.2 / 0.4 mm, 106 M instead of 183 M at 0.05 mm).
     layers = None if grid is None else (grid.z0, grid.layer_height_mm, grid.overlap_mm)
-    source = MeshSource(model.vertices, model.faces, xy_step_mm=resolution.xy_mm / 2,
-                        z_step_mm=resolution.overlap_mm / 2, layers=layers)
+    steps = {"xy_step_mm": resolution.xy_mm / 2, "z_step_mm": resolution.overlap_mm / 2}
+    if parallel and layers is not None:
+        from gatekeeper.models.mesh_parts import LazyContainment, LazyMeshSource, MeshParts
+
+        parts = MeshParts(model.vertices, model.faces, layers=layers, **steps)
+        return LazyMeshSource(parts), LazyContainment(parts), "mesh", parts
+    source = MeshSource(model.vertices, model.faces, layers=layers, **steps)
     containment = MeshContainment(model.vertices, model.faces)
-    return source, containment.inside_mask, "mesh"
+    return source, containment.inside_mask, "mesh", None
 
 
 def _reference(model: "LoadedModel", print_watertight: bool | None, xy_mm: float) -> ReferenceCheck:
@@ -463,11 +502,20 @@ def _points_count(source: Any) -> int:
         return 0
 
 
-def _model_info(model: "LoadedModel", bounds: np.ndarray, source: Any, *, densified: bool) -> ModelInfo:
+def _model_info(model: "LoadedModel", bounds: np.ndarray, source: Any, *, densified: bool,
+                points_read: int | None = None) -> ModelInfo:
+    """`points_read`: the main pass's slab points, which a densified mesh reports (the same
+    however the layers were split; a later pass's re-reads are not counted)."""
+    if source is None:
+        points = len(model.vertices)
+    elif densified and points_read is not None:
+        points = points_read
+    else:
+        points = _points_count(source)
     return ModelInfo(
         path=str(model.path),
         format=model.format,
-        points=_points_count(source) if source is not None else len(model.vertices),
+        points=points,
         vertices=len(model.vertices) if model.is_mesh else None,
         faces=len(model.faces) if model.is_mesh else None,
         bounds_mm=[[round(float(v), 6) for v in row] for row in bounds],

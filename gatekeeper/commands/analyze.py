@@ -31,6 +31,16 @@ def _positive_mm(text: str) -> float:
     return value
 
 
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", metavar="MODEL",
                         help="STL/OBJ/PLY/OFF/3MF/.xyz model (optionally .gz), or a G-code file")
@@ -51,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="holes per layer component: linear-time Euler numbers (default) or Ripser, the paper's way")
     ana.add_argument("--persistence", action="store_true", help="add each hole's size (and Ripser's birth/death)")
     ana.add_argument("--supports", action="store_true", help="printed with supports: islands only warn")
+    ana.add_argument("--workers", type=_workers, metavar="N",
+                     help="processes for the layers (default: one per core, at most 4, for a big model; "
+                          "1: this process only); the result is the same")
     ana.add_argument("--rules", metavar="FILE", action="append", default=[],
                      help="rule file (TOML) deciding the verdict; may be repeated")
     out = parser.add_argument_group("output")
@@ -81,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
             supports=args.supports,
             progress=progress,
             profile=profile,
+            workers=args.workers,
         )
     finally:
         if progress is not None:

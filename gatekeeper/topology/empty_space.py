@@ -503,10 +503,9 @@ class AirStack:
     def __init__(self, grid, inside_is_model: bool = True):
         self.grid = grid
         self.inside_is_model = inside_is_model
-        self._total = 1  # global id 0: the padding (outside air)
-        self._base: list[int] = []
-        self._edges: list[np.ndarray] = []  # (m, 2) global id pairs
-        self._empty_edges: list[tuple[int, np.ndarray]] = []  # (lower layer, local pairs)
+        self.first = 0  # the first layer this stack holds (a part of a split stack: see `seed`)
+        self._n: list[int] = []  # local air regions per layer
+        self._empty_edges: list[tuple[int, np.ndarray]] = []  # (lower layer, local label pairs)
         self._cells: list[np.ndarray] = []
         self._sum_r: list[np.ndarray] = []
         self._sum_c: list[np.ndarray] = []
@@ -518,25 +517,40 @@ class AirStack:
         self._grid_sum_c = (ny + 2) * (nx_ * (nx_ + 1) // 2 - 1)
 
     # -- per layer -------------------------------------------------------------------------
-    def push(self, air: AirLayer, stats: "AirStats | None" = None) -> None:
-        """Add the next layer (layers must come in order 0, 1, ...); `stats` if already made."""
-        base = self._total
-        self._base.append(base)
-        self._total += air.n
-        self._stats(air, stats)
-        last = air.index == self.grid.n_layers - 1
-        if air.index == 0 or last:
-            # The padding layer below layer 0 (above the last) is air over every cell.
-            self._edges.append(np.column_stack([np.zeros(air.n, np.int64), base + np.arange(air.n)]))
-        else:
-            self._edges.append(np.array([[0, base]], dtype=np.int64))
-        if self._prev is not None:
-            prev = self._prev
-            pairs = vertical_pairs(prev, air)
-            self._empty_edges.append((prev.index, pairs))
-            pb = self._base[prev.index]
-            self._edges.append(np.column_stack([pb + pairs[:, 0] - 1, base + pairs[:, 1] - 1]))
+    def seed(self, air: AirLayer) -> None:
+        """Start an empty stack above layer air.index (kept only for its edges to the next layer).
+
+        A stack split by layers (one part per process) starts each part but the first with
+        the layer below it; `extend` then joins the parts. The seed itself is not recorded.
+        """
+        if self._n:
+            raise ValueError("seed() starts an empty stack")
+        self.first = air.index + 1
         self._prev = air
+
+    def push(self, air: AirLayer, stats: "AirStats | None" = None) -> None:
+        """Add the next layer (layers must come in order, from `first`); `stats` if already made."""
+        if air.index != self.first + len(self._n):
+            raise ValueError(f"layer {air.index} pushed, layer {self.first + len(self._n)} expected")
+        self._n.append(air.n)
+        self._stats(air, stats)
+        if self._prev is not None:
+            self._empty_edges.append((self._prev.index, vertical_pairs(self._prev, air)))
+        self._prev = air
+
+    def extend(self, upper: "AirStack") -> None:
+        """Append a stack of the layers just above this one's (seeded with this one's last layer)."""
+        if upper.first != self.first + len(self._n):
+            raise ValueError(f"a stack from layer {upper.first} cannot follow layers "
+                             f"{self.first}..{self.first + len(self._n) - 1}")
+        for mine, theirs in ((self._n, upper._n), (self._empty_edges, upper._empty_edges), (self._cells, upper._cells),
+                             (self._sum_r, upper._sum_r), (self._sum_c, upper._sum_c), (self._inside, upper._inside)):
+            mine.extend(theirs)
+        self._prev = upper._prev
+
+    def __getstate__(self) -> dict:
+        # Sent between processes without the last layer's crop: only `push` reads it.
+        return {**self.__dict__, "_prev": None}
 
     def _stats(self, air: AirLayer, stats: "AirStats | None") -> None:
         st = stats if stats is not None else air_stats(air)
@@ -554,8 +568,23 @@ class AirStack:
     # -- at the end --------------------------------------------------------------------------
     def finish(self) -> AirRegions:
         """Solve the union-find, name the regions, rank the leaks and build the empty-space graph."""
-        n_ids = self._total
-        edges = np.concatenate(self._edges) if self._edges else np.zeros((0, 2), np.int64)
+        if self.first != 0 or len(self._n) != self.grid.n_layers:
+            raise ValueError(f"the stack holds layers {self.first}..{self.first + len(self._n) - 1}, "
+                             f"not all {self.grid.n_layers}")
+        n_local = np.asarray(self._n, dtype=np.int64)
+        base = 1 + np.concatenate([[0], np.cumsum(n_local)[:-1]]).astype(np.int64)  # global id of label 1
+        n_ids = int(1 + n_local.sum())  # global id 0: the padding (outside air)
+        # The padding layer below layer 0 (above the last) is air over every cell, so all of their
+        # air joins it; in the other layers, the crop's margin (local label 1) stands for the air
+        # beyond the crop, which the padding ring around the grid reaches.
+        ends = [0, len(n_local) - 1] if len(n_local) > 1 else [0]
+        whole = [base[i] + np.arange(n_local[i]) for i in ends]
+        margins = np.delete(base, ends)
+        padded = np.concatenate(whole + [margins])
+        edges = [np.column_stack([np.zeros(len(padded), np.int64), padded])]
+        for lower, pairs in self._empty_edges:
+            edges.append(np.column_stack([base[lower] + pairs[:, 0] - 1, base[lower + 1] + pairs[:, 1] - 1]))
+        edges = np.concatenate(edges)
         adj = coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n_ids, n_ids))
         n_regions, comp = connected_components(adj, directed=False)
         # Renumber the regions in order of their first id: the outside (the padding's region,
@@ -573,7 +602,7 @@ class AirStack:
             inside_model = np.arange(n_regions) > 0
         inside_model[0] = False
         result = AirRegions(
-            base=np.asarray(self._base, dtype=np.int64), region=region, n_regions=int(n_regions),
+            base=base, region=region, n_regions=int(n_regions),
             enclosed_regions=int(n_regions - 1), region_cells=region_cells, region_inside_cells=region_inside,
             region_inside_model=inside_model, inside_air_outside=int(region_inside[0]), id_inside=inside,
             n_nodes=n_ids - 1, n_edges=sum(len(pairs) for _, pairs in self._empty_edges),

@@ -124,6 +124,12 @@ class LayerGrid:
         half = 0.5 * self.overlap_mm
         return (self.z0 + i * self.layer_height_mm - half, self.z0 + (i + 1) * self.layer_height_mm + half)
 
+    def slabs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every layer's slab at once: (z_lo, z_hi), each shape (n_layers,) mm, as `slab` computes them."""
+        i = np.arange(self.n_layers)
+        half = 0.5 * self.overlap_mm
+        return self.z0 + i * self.layer_height_mm - half, self.z0 + (i + 1) * self.layer_height_mm + half
+
     def band_below_top(self, i: int) -> float:
         """z from which layer i's points also belong to layer i + 1 (its upper overlap band), mm."""
         return self.z0 + (i + 1) * self.layer_height_mm - 0.5 * self.overlap_mm

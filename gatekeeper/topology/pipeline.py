@@ -107,6 +107,8 @@ class TopologyResult:
     empty : EmptySpace
     thick_walls : bool
         Some filled cell has all six stack neighbours filled (walls at least three cells thick).
+    points_read : int
+        Points of the main pass's slabs (a point in an overlap band counts in both layers).
     """
 
     grid: LayerGrid
@@ -116,6 +118,7 @@ class TopologyResult:
     solid: GraphSummary
     empty: EmptySpace
     thick_walls: bool = False
+    points_read: int = 0
     _source: object = field(default=None, repr=False)
     _inside: InsideMask | None = field(default=None, repr=False)
     _air: AirRegions | None = field(default=None, repr=False)
@@ -402,7 +405,8 @@ class _ThickWalls:
 
 def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
                  homology: Literal["euler", "ripser"] = "euler", persistence: bool = False,
-                 progress: Callable[[int, int], None] | None = None) -> TopologyResult:
+                 progress: Callable[[int, int], None] | None = None, workers: int = 1,
+                 parts=None) -> TopologyResult:
     """Analyse the printed topology of a point source, layer by layer.
 
     Parameters
@@ -424,6 +428,18 @@ def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
         homology="ripser" also the hole's Ripser bar (birth, death in cells).
     progress : callable or None
         ``progress(layers_done, layers_total)`` after each layer of the main pass.
+    workers : int
+        Processes for the main pass (parallel.py): > 1 cuts the layers into that many parts of
+        about equal work (by ``layer_weights(grid)`` of `parts` or of the source, when it has
+        one) and forks a process per part but the first. Only call it with > 1 from a process
+        with a single thread (parallel.usable_workers). The result is the same for any number.
+    parts : object or None
+        With workers > 1, where each part reads its layers: ``parts.restricted(z_lo, z_hi) ->
+        (source, inside)`` for the slabs within [z_lo, z_hi) (a mesh: only the triangles
+        crossing it, so each process builds its own share of the sampling and containment
+        indexes), and optionally ``parts.layer_weights(grid) -> (n_layers,)`` costs. None: each
+        part reads `source` and `inside` themselves (shared with the children by fork).
+        `source` and `inside` still serve the later passes (solid, openings, layer views).
 
     Returns
     -------
@@ -454,8 +470,10 @@ def run_topology(source, grid: LayerGrid, *, inside: InsideMask | None = None,
     """
     if homology not in ("euler", "ripser"):
         raise ValueError(f"homology must be 'euler' or 'ripser', not {homology!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     with _cyclic_gc_paused():
-        return _run_topology(source, grid, inside, homology, persistence, progress)
+        return _run_topology(source, grid, inside, homology, persistence, progress, workers, parts)
 
 
 @contextmanager
@@ -478,36 +496,13 @@ def _cyclic_gc_paused():
 
 
 def _run_topology(source, grid: LayerGrid, inside: InsideMask | None, homology: str, persistence: bool,
-                  progress: Callable[[int, int], None] | None) -> TopologyResult:
+                  progress: Callable[[int, int], None] | None, workers: int, parts) -> TopologyResult:
     mesh = inside is not None
-    filled_graph = MapperGraph.for_grid(grid)
-    solid_graph = MapperGraph.for_grid(grid)
-    # Openings are located only when the print is judged leaky, in a later pass over the layers
-    # that hold leaking inside air: a sealed print never pays for it.
-    stack = AirStack(grid, inside_is_model=mesh)
-    thick = _ThickWalls()
-    prev: _Layer | None = None
-    prev_solid: CellLabels | None = None
-    layer_air: list[int] = []  # local air regions per layer (> 1: air enclosed in-layer)
-    for i in range(grid.n_layers):
-        cur = _compute_layer(source, grid, i, inside, homology)
-        _add_layer_nodes(filled_graph, cur.comp, cur.holes, grid, i, persistence, homology == "ripser",
-                         shape=cur.raster.shape)
-        if prev is not None:
-            _add_band_edges(filled_graph, prev.raster.band_up, grid.nx, prev.comp, cur.comp, i)
-        stats = air_stats(cur.air)
-        stack.push(cur.air, stats)
-        layer_air.append(cur.air.n)
-        if mesh:
-            s_comp = _solid_layer(cur, stats, None, solid_graph, grid, i, persistence)
-            if prev_solid is not None:
-                _add_band_edges(solid_graph, prev.raster.band_up, grid.nx, prev_solid, s_comp, i)
-            prev_solid = s_comp
-        else:
-            thick.push(cur.raster)
-        prev = cur
-        if progress is not None:
-            progress(i + 1, grid.n_layers)
+    passes = _first_pass_parts(source, grid, inside, homology, persistence, progress, workers, parts)
+    filled_graph, solid_graph, stack = _merge_passes(passes, grid)
+    layer_air = [n for p in passes for n in p.layer_air]
+    thick_found = any(p.thick for p in passes)
+    points_read = sum(p.points for p in passes)
     air = stack.finish()
 
     filled = filled_graph.summary()
@@ -530,7 +525,7 @@ def _run_topology(source, grid: LayerGrid, inside: InsideMask | None, homology: 
         voids = 0
         if air.enclosed_regions > 0:
             watertight = True
-        elif not thick.found:
+        elif not thick_found:
             watertight = None
         else:
             watertight = max(layer_air, default=1) == 1
@@ -544,8 +539,117 @@ def _run_topology(source, grid: LayerGrid, inside: InsideMask | None, homology: 
         nodes=air.n_nodes, edges=air.n_edges,
     )
     return TopologyResult(grid=grid, filled_table=filled_graph, solid_table=solid_graph,
-                          filled=filled, solid=solid, empty=empty, thick_walls=thick.found,
+                          filled=filled, solid=solid, empty=empty, thick_walls=thick_found, points_read=points_read,
                           _source=source, _inside=inside, _air=air)
+
+
+@dataclass
+class _Pass:
+    """The first pass over layers first..stop-1: their nodes, edges, air and counts (see _first_pass)."""
+
+    first: int
+    stop: int
+    filled_layers: list
+    filled_edges: list  # filled_edges[j] joins layers first + j - 1 and first + j
+    solid_layers: list
+    solid_edges: list
+    air: AirStack
+    layer_air: list[int]
+    thick: bool
+    points: int
+
+
+def _first_pass_parts(source, grid: LayerGrid, inside, homology, persistence, progress, workers, parts) -> list[_Pass]:
+    """The first pass, in one process or split by layers over `workers` forked processes."""
+    n = grid.n_layers
+    plan = [(0, n)]
+    if workers > 1:
+        from gatekeeper.topology.parallel import plan_parts
+
+        weigh = getattr(parts if parts is not None else source, "layer_weights", None)
+        weights = np.asarray(weigh(grid), dtype=np.float64) if weigh is not None else np.ones(n)
+        plan = plan_parts(weights, workers)
+
+    def work(k: int, tick: Callable[[], None]) -> _Pass:
+        first, stop = plan[k]
+        src, ins = source, inside
+        if parts is not None:
+            seeds = _seed_layers(first, inside is not None)
+            src, ins = parts.restricted(grid.slab(first - seeds)[0], grid.slab(stop - 1)[1])
+            if (ins is None) != (inside is None):
+                raise ValueError("parts.restricted must give an inside mask exactly when the analysis has one")
+        return _first_pass(src, grid, ins, homology, persistence, first, stop, tick)
+
+    if len(plan) == 1:
+        done = [0]
+
+        def tick() -> None:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], n)
+        return [work(0, tick)]
+    from gatekeeper.topology.parallel import run_forked
+
+    return run_forked(work, len(plan), None if progress is None else (lambda d: progress(min(d, n), n)))
+
+
+def _seed_layers(first: int, mesh: bool) -> int:
+    """Layers below `first` a part recomputes: the one below for its edges and air joins, and
+    for a bare cloud one more, so the thick-wall window (three layers) centred on it is seen."""
+    return min(first, 1 if mesh else 2)
+
+
+def _first_pass(source, grid: LayerGrid, inside, homology: str, persistence: bool, first: int, stop: int,
+                tick: Callable[[], None]) -> _Pass:
+    """Stream layers first..stop-1 (after the seed layers below them, whose nodes are not kept)."""
+    mesh = inside is not None
+    filled_graph = MapperGraph.for_grid(grid)
+    solid_graph = MapperGraph.for_grid(grid)
+    stack = AirStack(grid, inside_is_model=mesh)
+    thick = _ThickWalls()
+    prev: _Layer | None = None
+    prev_solid: CellLabels | None = None
+    layer_air: list[int] = []  # local air regions per layer (> 1: air enclosed in-layer)
+    points = 0
+    for i in range(first - _seed_layers(first, mesh), stop):
+        own = i >= first
+        cur = _compute_layer(source, grid, i, inside, homology)
+        if own:
+            _add_layer_nodes(filled_graph, cur.comp, cur.holes, grid, i, persistence, homology == "ripser",
+                             shape=cur.raster.shape)
+            if prev is not None:
+                _add_band_edges(filled_graph, prev.raster.band_up, grid.nx, prev.comp, cur.comp, i)
+        stats = air_stats(cur.air)
+        if own:
+            stack.push(cur.air, stats)
+            layer_air.append(cur.air.n)
+            points += cur.raster.points
+        elif i == first - 1:
+            stack.seed(cur.air)
+        if mesh:
+            s_comp = _solid_layer(cur, stats, None, solid_graph, grid, i, persistence)
+            if prev_solid is not None and own:
+                _add_band_edges(solid_graph, prev.raster.band_up, grid.nx, prev_solid, s_comp, i)
+            prev_solid = s_comp
+        else:
+            thick.push(cur.raster)
+        prev = cur
+        if own:
+            tick()
+    return _Pass(first, stop, filled_graph.layers[first:stop], filled_graph.edges[first:stop],
+                 solid_graph.layers[first:stop], solid_graph.edges[first:stop], stack, layer_air, thick.found, points)
+
+
+def _merge_passes(passes: list[_Pass], grid: LayerGrid) -> tuple[MapperGraph, MapperGraph, AirStack]:
+    """Join the parts of a split first pass into the whole stack's graphs and air."""
+    filled, solid = MapperGraph.for_grid(grid), MapperGraph.for_grid(grid)
+    for p in passes:
+        filled.layers[p.first:p.stop], filled.edges[p.first:p.stop] = p.filled_layers, p.filled_edges
+        solid.layers[p.first:p.stop], solid.edges[p.first:p.stop] = p.solid_layers, p.solid_edges
+    stack = passes[0].air
+    for p in passes[1:]:
+        stack.extend(p.air)
+    return filled, solid, stack
 
 
 def _openings(source, grid: LayerGrid, inside: InsideMask | None, air: AirRegions) -> list:

@@ -72,6 +72,14 @@ class PointCloudSource:
     def __len__(self) -> int:
         return len(self._points)
 
+    def layer_weights(self, grid) -> np.ndarray:
+        """Points in each layer's slab plus a constant, shape (n_layers,): its relative cost
+        when the layers are split over processes (a quarter of the mean for the per-layer work
+        that does not grow with the points)."""
+        lo, hi = grid.slabs()
+        counts = (np.searchsorted(self._z, hi, side="left") - np.searchsorted(self._z, lo, side="left")).astype(np.float64)
+        return counts + 0.25 * max(float(counts.mean()), 1.0) if len(counts) else counts
+
     def points_in(self, z_lo: float, z_hi: float) -> np.ndarray:
         lo = np.searchsorted(self._z, z_lo, side="left")
         hi = np.searchsorted(self._z, z_hi, side="left")
