@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/bench_densify.py [--xy 0.4] [--layer 0.2] [--overlap 0.1] [--repeats 3]
     python benchmarks/bench_densify.py --layers [--resin] [--reference 2] [--repeats 3]
+    python benchmarks/bench_densify.py --raster [--xy 0.4] [--layer 0.2] [--overlap 0.1] [--repeats 3]
 
 ``--layers`` instead compares MeshSource without and with ``layers=(z0, dz, o)`` at
 dz / r / o = 0.2 / 0.4 / 0.1 and 3.3 / 1.0 / 0.5 (the paper's), and with ``--resin`` also
@@ -18,6 +19,10 @@ for each: build and slab CPU seconds (the best of the repeats, taken in turn so 
 same machine load; this machine is shared, wall time swings), samples, and the ratio. It also
 checks that both give the same occupied cells per layer and per overlap band. Then the same for
 MeshContainment.inside_mask at every layer centre over the whole grid (same masks).
+
+``--raster`` times, for MeshSource with layers=, every layer's raster as the pipeline made it
+before (rasterise_layer of points_in) against MeshSource.layer_raster (best of the repeats,
+wall seconds of the whole stack, each from a fresh source), and checks they are equal.
 
 "before" is gatekeeper/models/densify.py at commit BEFORE (every slab made from scratch, mask
 row selections) and containment.py at BEFORE_CONTAINMENT; if git or a commit is missing, the
@@ -158,6 +163,31 @@ def compare_layers(v, faces, settings, repeats: int, reference: float = 0.0) -> 
             print(f"    analysis x{reference:g} denser {_verdicts(result)}  ({time.process_time() - t:.1f} CPU s)")
 
 
+def compare_rasters(v, faces, r: float, dz: float, o: float, repeats: int) -> bool:
+    """Print the seconds of every layer's raster via points_in + rasterise_layer and via
+    layer_raster (best of `repeats`, a fresh source each time) and whether they are the same."""
+    grid = LayerGrid.covering(np.array([v.min(axis=0), v.max(axis=0)]), r, dz, o)
+    layers = (grid.z0, grid.layer_height_mm, grid.overlap_mm)
+    ways = {"points_in + rasterise_layer": lambda src, i: rasterise_layer(src.points_in(*grid.slab(i)), grid, i),
+            "layer_raster": lambda src, i: src.layer_raster(grid, i)}
+    best, rasters = {}, {}
+    for _ in range(repeats):
+        for name, way in ways.items():  # in turn, so both see the same machine load
+            src = MeshSource(v, faces, r / 2, o / 2, layers=layers)
+            t = time.perf_counter()
+            rasters[name] = [way(src, i) for i in range(grid.n_layers)]
+            best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+    same = all(a.points == b.points and (a.row0, a.col0) == (b.row0, b.col0) and np.array_equal(a.filled, b.filled)
+               and np.array_equal(a.band_up, b.band_up) for a, b in zip(*rasters.values()))
+    points = sum(x.points for x in rasters["layer_raster"])
+    print(f"dragon, xy {r} mm, layer {dz} mm, overlap {o} mm ({grid.n_layers} layers, {points:,} slab samples); "
+          f"best of {repeats}, wall s")
+    for name, seconds in best.items():
+        print(f"  {name:28s} {seconds:6.3f}")
+    print(f"  x{best['points_in + rasterise_layer'] / best['layer_raster']:.2f}; same rasters: {same}")
+    return same
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--xy", type=float, default=0.4)
@@ -165,12 +195,15 @@ def main(argv=None) -> int:
     ap.add_argument("--overlap", type=float, default=0.1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--layers", action="store_true", help="compare MeshSource without and with layers=")
+    ap.add_argument("--raster", action="store_true", help="compare layer_raster with points_in + rasterise_layer")
     ap.add_argument("--resin", action="store_true", help="with --layers: also 0.05 / 0.05 / 0.025 (slow)")
     ap.add_argument("--reference", type=float, default=0.0,
                     help="with --layers: also analyse with a source this many times denser (no layers)")
     args = ap.parse_args(argv)
     model = load_model(DRAGON, up="y", scale_to_height_mm=100)
     v = model.vertices - model.vertices.min(axis=0)
+    if args.raster:
+        return 0 if compare_rasters(v, model.faces, args.xy, args.layer, args.overlap, args.repeats) else 1
     if args.layers:
         settings = [(0.2, 0.4, 0.1), (3.3, 1.0, 0.5)] + ([(0.05, 0.05, 0.025)] if args.resin else [])
         compare_layers(v, model.faces, settings, args.repeats, args.reference)

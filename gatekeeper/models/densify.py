@@ -13,6 +13,8 @@ each sample's xy cell and whether it lies in an overlap band, so steep triangles
 the layer boundaries (the middle of each band) plus just enough lines between them (and
 edge points where those lines' ends are too far apart), small triangles by one point per
 boundary or none: the dragon at 0.2 / 0.4 / 0.1 mm needs 8.2 M samples instead of 14.9 M.
+On that grid `MeshSource.layer_raster` hands the pipeline each layer's raster straight from
+the samples' cells, without the (k, 3) slab of points.
 """
 
 from __future__ import annotations
@@ -87,7 +89,8 @@ class MeshSource:
     ----------
     bounds_mm : ndarray, shape (2, 3)
     points_yielded : int
-        Points returned by every `points_in` call so far (the report's point count).
+        Points returned by every `points_in` call so far, and counted by `layer_raster` (the
+        report's point count).
 
     Notes
     -----
@@ -707,8 +710,9 @@ class MeshSource:
         np.clip(short_part, 0.0, 1.0, out=short_part)
         ends = []
         for a in range(2):  # x, then y, of both ends of every line
-            start = self._low_xy[a][t] + long_part * self._long_d[a][t]
-            base = np.where(below, self._low_xy[a][t], self._mid_xy[a][t])
+            low = self._low_xy[a][t]
+            start = low + long_part * self._long_d[a][t]
+            base = np.where(below, low, self._mid_xy[a][t])
             stop = base + short_part * np.where(below, self._lower_d[a][t], self._upper_d[a][t])
             ends.append((start, stop - start))
         length = np.hypot(ends[0][1], ends[1][1])
@@ -768,7 +772,8 @@ def _cell_index(coordinate: np.ndarray, origin: float, cell_mm: float, cells: in
     monotone and maps 0 and cells - 1 to themselves) and fits int32: half the bytes to
     sort and crop.
     """
-    offset = (coordinate - origin) * (1.0 / cell_mm)
+    offset = coordinate - origin
+    np.multiply(offset, 1.0 / cell_mm, out=offset)  # in place: one temporary, not two
     np.clip(offset, 0, cells - 1, out=offset)
     return offset.astype(np.int32)
 
