@@ -13,7 +13,11 @@ Prints, from one run on this machine:
 - analysis at 0.2 mm layers / 0.4 mm xy, and at 0.05 / 0.05 mm (resin) with its peak memory.
 
 Peak memory is each process's own ru_maxrss (os.wait4 on the child), so one measurement does not
-inherit another's high-water mark. Targets (issue 2): load < 0.7 s, analysis < 0.3 s, process
+inherit another's high-water mark; an analysis split over forked processes (the default on a
+machine with several cores) is also sampled every 50 ms as the PSS of the whole process tree
+(shared pages counted once), the figure to hold against a memory budget. In-process analysis
+times are given for one process (--workers 1) and for the default split, from the same run.
+Targets (issue 2): load < 0.7 s, analysis < 0.3 s, process
 >= 8x faster than the baseline, 0.2/0.4 < 1 s, 0.05/0.05 < 60 s within 1 GiB.
 """
 
@@ -140,10 +144,12 @@ def _child_analysis(args) -> dict:
             "watertight": rep.empty.watertight}
 
 
-def _run_child(argv: list[str], timeout_s: float | None = None) -> tuple[float, dict, float]:
+def _run_child(argv: list[str], timeout_s: float | None = None, pss: dict | None = None) -> tuple[float, dict, float]:
     """(wall s, the child's JSON on stdout, its own peak RSS in MiB) of a fresh interpreter.
 
     A child still running after `timeout_s` is killed; its JSON is then {"timed_out": True}.
+    With `pss` (a dict), the process tree's PSS is sampled every 50 ms and its peak stored
+    there as pss["peak_mib"].
     """
     import signal
     import tempfile
@@ -155,15 +161,21 @@ def _run_child(argv: list[str], timeout_s: float | None = None) -> tuple[float, 
                                            (os.POSIX_SPAWN_DUP2, err.fileno(), 2),
                                            (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0)])
         timed_out = False
+        peak_pss = 0
         while True:
-            done, status, usage = os.wait4(pid, 0 if timeout_s is None else os.WNOHANG)  # this child's own rusage
+            blocking = timeout_s is None and pss is None
+            done, status, usage = os.wait4(pid, 0 if blocking else os.WNOHANG)  # this child's own rusage
             if done:
                 break
-            if time.perf_counter() - t0 > timeout_s:
+            if pss is not None:
+                peak_pss = max(peak_pss, _tree_pss_kib(pid))
+            if timeout_s is not None and time.perf_counter() - t0 > timeout_s:
                 os.kill(pid, signal.SIGKILL)
                 timed_out = True
             time.sleep(0.05)
         wall = time.perf_counter() - t0
+        if pss is not None:
+            pss["peak_mib"] = peak_pss / 1024.0
         code = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
@@ -227,8 +239,11 @@ def run_benchmark(args) -> dict:
         for only, key in ((False, "mesh"), (True, "points")):
             child = [sys.executable, str(Path(__file__).resolve()), "--child", "analysis", "--dragon", dragon,
                      "--layer-height", "0.05", "--xy", "0.05"] + (["--points-only"] if only else [])
-            wall, data, mem = _run_child(child, timeout_s=args.resin_timeout)
-            figures[f"resin_{key}"] = {"timed_out": bool(data.get("timed_out")),"process_s": wall, "analysis_s": data.get("analysis_s"), "peak_mib": mem,
+            tree: dict = {}
+            wall, data, mem = _run_child(child, timeout_s=args.resin_timeout, pss=tree)
+            figures[f"resin_{key}"] = {"timed_out": bool(data.get("timed_out")), "process_s": wall,
+                                       "analysis_s": data.get("analysis_s"), "peak_mib": mem,
+                                       "tree_pss_mib": tree.get("peak_mib", 0.0),
                                        "layers": data.get("layers"), "points": data.get("points"),
                                        "nodes": data.get("nodes")}
 
@@ -249,8 +264,12 @@ def run_benchmark(args) -> dict:
     figures["load_points_s"], cloud = _best(lambda: load(True), args.repeat)
     figures["load_mesh_s"], mesh = _best(lambda: load(False), args.repeat)
 
-    def analysis(model, res, only, homology="euler"):
-        return analyze_model(model, res, points_only=only, homology=homology).report
+    def analysis(model, res, only, homology="euler", workers=None):
+        return analyze_model(model, res, points_only=only, homology=homology, workers=workers).report
+
+    def best(model, res, only, workers=None):
+        return min((analysis(model, res, only, workers=workers) for _ in range(args.repeat)),
+                   key=lambda r: r.timings_s.analysis)
 
     analysis(cloud, paper, True)  # imports the topology stack once, outside the timings
     reps = [analysis(cloud, paper, True) for _ in range(args.repeat)]
@@ -271,15 +290,44 @@ def run_benchmark(args) -> dict:
                              "holes": rep_m.filled.holes, "watertight": rep_m.empty.watertight,
                              "air_regions": rep_m.empty.regions, "enclosed": rep_m.empty.enclosed_regions}
     fine = resolution(0.2, 0.4)
-    fine_points = min((analysis(cloud, fine, True) for _ in range(args.repeat)), key=lambda r: r.timings_s.analysis)
-    fine_mesh = min((analysis(mesh, fine, False) for _ in range(args.repeat)), key=lambda r: r.timings_s.analysis)
+    fine_points, fine_mesh = best(cloud, fine, True), best(mesh, fine, False)
     figures["analysis_0.2_0.4_points_s"] = fine_points.timings_s.analysis
     figures["nodes_0.2_0.4_points"] = fine_points.filled.nodes
     figures["analysis_0.2_0.4_mesh_s"] = fine_mesh.timings_s.analysis
     figures["nodes_0.2_0.4_mesh"] = fine_mesh.filled.nodes
+    # The same in one process: what the split over processes buys, and that it changes nothing.
+    one = {"paper_points": best(cloud, paper, True, 1), "paper_mesh": best(mesh, paper, False, 1),
+           "0.2_0.4_points": best(cloud, fine, True, 1), "0.2_0.4_mesh": best(mesh, fine, False, 1)}
+    split = {"paper_points": rep, "paper_mesh": rep_m, "0.2_0.4_points": fine_points, "0.2_0.4_mesh": fine_mesh}
+    figures["one_process_s"] = {k: r.timings_s.analysis for k, r in one.items()}
+    figures["one_process_same_report"] = all(
+        one[k].model_dump(exclude={"timings_s"}) == split[k].model_dump(exclude={"timings_s"}) for k in one)
+    figures["workers"] = _default_workers()
     figures["inprocess_peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     figures["loadavg_end"] = round(os.getloadavg()[0], 2)
     return figures
+
+
+def _default_workers() -> int:
+    from gatekeeper.topology.parallel import usable_workers
+
+    return usable_workers(None)
+
+
+def _tree_pss_kib(pid: int) -> int:
+    """PSS of a process and all its descendants, KiB (Linux /proc; 0 when it is gone)."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as fh:
+                total += sum(int(line.split()[1]) for line in fh if line.startswith("Pss:"))
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as fh:
+                    todo += [int(c) for c in fh.read().split()]
+        except (OSError, ValueError):
+            continue
+    return total
 
 
 def _report(f: dict) -> str:
@@ -301,6 +349,10 @@ def _report(f: dict) -> str:
         f"({f['nodes_0.2_0.4_points']:,} nodes), mesh {f['analysis_0.2_0.4_mesh_s']:.3f} s "
         f"({f['nodes_0.2_0.4_mesh']:,} nodes)   target < 1 s: vertices {ok(f['analysis_0.2_0.4_points_s'] < 1)}, "
         f"mesh {ok(f['analysis_0.2_0.4_mesh_s'] < 1)}",
+        f"  in one process (--workers 1) paper: vertices {f['one_process_s']['paper_points']:.3f} s, "
+        f"mesh {f['one_process_s']['paper_mesh']:.3f} s; 0.2 / 0.4: vertices {f['one_process_s']['0.2_0.4_points']:.3f} s, "
+        f"mesh {f['one_process_s']['0.2_0.4_mesh']:.3f} s; the figures above use {f['workers']} processes "
+        f"(same reports: {f['one_process_same_report']})",
         f"in-process peak memory         {f['inprocess_peak_mib']:.0f} MiB (both dragons loaded)",
         f"process `gatekeeper analyze`   --points-only {f['process_points_s']:.2f} s "
         f"({f['process_points_peak_mib']:.0f} MiB), mesh {f['process_mesh_s']:.2f} s "
@@ -323,8 +375,9 @@ def _report(f: dict) -> str:
                 continue
             lines.append(
                 f"0.05 / 0.05 mm ({key[6:]:6s})       analysis {r['analysis_s']:.1f} s, process {r['process_s']:.1f} s, "
-                f"peak {r['peak_mib']:.0f} MiB, {r['layers']} layers, {r['points']:,} points, {r['nodes']:,} nodes   "
-                f"target < 60 s, < 1024 MiB  {ok(r['analysis_s'] < 60 and r['peak_mib'] < 1024)}")
+                f"peak {r['peak_mib']:.0f} MiB (largest process), {r['tree_pss_mib']:.0f} MiB (all processes, PSS), "
+                f"{r['layers']} layers, {r['points']:,} points, {r['nodes']:,} nodes   target < 60 s, < 1024 MiB  "
+                f"{ok(r['analysis_s'] < 60 and max(r['peak_mib'], r['tree_pss_mib']) < 1024)}")
     return "\n".join(lines)
 
 

@@ -106,6 +106,7 @@ class AnalysisSettings(_Strict):
     up: Literal["x", "y", "z"] = "z"
     timeout_s: float = Field(600.0, gt=0)  # an analysis running longer is stopped and the job failed
     worker_max_jobs: int = Field(50, gt=0)  # the worker process is replaced after this many jobs (bounded memory)
+    workers: int | None = Field(None, ge=1)  # processes per analysis; None: one per core (at most 4) for big models
     reports: list[Literal["html", "png", "json"]] = Field(default_factory=lambda: ["json", "html", "png"])
     toolpaths: bool = False  # also analyse the G-code's toolpaths when a job has a model and G-code
 

@@ -52,6 +52,13 @@ def test_overrides_beat_the_file(tmp_path):
     assert config.uses_simulator
 
 
+def test_analysis_workers_default_to_the_cores_and_take_a_number(tmp_path):
+    assert DaemonConfig().analysis.workers is None  # chosen per job from the model's size and the cores
+    path = tmp_path / "gk.toml"
+    path.write_text("[analysis]\nworkers = 1\n")
+    assert load_config(path).analysis.workers == 1
+
+
 def test_defaults_without_a_file():
     config = load_config(None)
     assert config == DaemonConfig()
@@ -66,6 +73,7 @@ def test_defaults_without_a_file():
     ('[resolution]\nbuild_volume_mm = [1, 2]\n', 2, "resolution.build_volume_mm"),
     ('colour = "red"\n', 1, "colour"),
     ('[watch]\nsettle_s = -1\n', 2, "watch.settle_s"),
+    ('[analysis]\ntimeout_s = 60\nworkers = 0\n', 3, "analysis.workers"),
     ('printer.port = "x"\nprinter.baud = "fast"\n', 2, "printer.baud"),  # dotted keys, no table
 ])
 def test_errors_name_file_line_and_key(tmp_path, text, line, key):

@@ -7,12 +7,13 @@ import importlib
 
 import pytest
 
-MODULES = ["layers", "homology", "persistence", "mapper", "empty_space", "pipeline"]
+MODULES = ["topology.layers", "topology.homology", "topology.persistence", "topology.mapper",
+           "topology.empty_space", "topology.pipeline", "topology.parallel", "models.mesh_parts"]
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_docstring_examples(name):
-    module = importlib.import_module(f"gatekeeper.topology.{name}")
+    module = importlib.import_module(f"gatekeeper.{name}")
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0, f"{name} has no examples"
     assert result.failed == 0

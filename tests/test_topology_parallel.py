@@ -38,7 +38,7 @@ def test_plans_balance_the_weights():
     weights = np.r_[np.full(100, 1.0), np.full(100, 3.0)]  # the top half costs three times as much
     (a, b), (c, d) = plan_parts(weights, 2)
     assert abs(weights[a:b].sum() - weights.sum() / 2) <= weights.max()  # half, to within one layer
-    assert b == 134  # 100 + 34 layers of weight 3 reach half of 400 first
+    assert b == 133  # 100 + 33 layers of weight 3 come nearest half of 400 (199)
 
 
 def test_forked_results_come_back_in_task_order_with_their_progress():
@@ -274,3 +274,15 @@ def test_the_command_line_takes_workers_and_prints_the_same_report(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "gatekeeper", "analyze", str(path), "--workers", "0"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--workers: must be at least 1" in bad.stderr
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-5, 5), st.floats(0.05, 3), st.integers(1, 40),
+       st.lists(st.floats(-20, 150, allow_nan=False), min_size=1, max_size=50))
+def test_counting_edges_by_arithmetic_is_a_binary_search(start, step, n, values):
+    from gatekeeper.models.mesh_parts import _count_at_or_below
+
+    edges = start + np.arange(n) * step
+    values = np.array(values + edges.tolist())  # the edges themselves: the rounding-prone cases
+    got = _count_at_or_below(edges, values, (values - edges[0]) / step + 1)
+    np.testing.assert_array_equal(got, np.searchsorted(edges, values, side="right"))

@@ -382,7 +382,7 @@ class Daemon:
             rules=[str(p) for p in cfg.rules], homology=cfg.analysis.homology,
             persistence=cfg.analysis.persistence, supports=cfg.analysis.supports, units=cfg.analysis.units,
             up=cfg.analysis.up, reports=list(cfg.analysis.reports), gcode_allow=list(cfg.gcode.allow),
-            toolpaths=cfg.analysis.toolpaths,
+            toolpaths=cfg.analysis.toolpaths, workers=cfg.analysis.workers,
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
         )
         self.worker.submit(request)

@@ -54,6 +54,7 @@ class JudgeRequest:
     gcode_allow: list[str] = field(default_factory=list)
     toolpaths: bool = False
     display_names: dict = field(default_factory=dict)  # path in the job folder -> the name as dropped
+    workers: int | None = None  # processes for the analysis (None: by the model's size and the cores)
 
 
 @dataclass
@@ -232,7 +233,8 @@ def _analyze(path: Path, resolution, request: JudgeRequest):
     from gatekeeper.analysis import analyze_file
 
     return analyze_file(path, resolution=resolution, units=request.units, up=request.up,
-                        homology=request.homology, persistence=request.persistence, supports=request.supports)
+                        homology=request.homology, persistence=request.persistence, supports=request.supports,
+                        workers=request.workers)
 
 
 def _verdict(outcome, model_path: Path, request: JudgeRequest):

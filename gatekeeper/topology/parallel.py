@@ -68,8 +68,8 @@ def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[t
 
     Examples
     --------
-    >>> plan_parts(np.array([1, 1, 1, 1, 4, 4.0]), 2, min_layers=1)
-    [(0, 4), (4, 6)]
+    >>> plan_parts(np.array([1, 1, 1, 1, 1, 1, 6.0]), 2, min_layers=1)
+    [(0, 6), (6, 7)]
     """
     n_layers = len(weights)
     n_parts = max(1, min(int(n_parts), n_layers // max(min_layers, 1)))
@@ -80,8 +80,12 @@ def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[t
     total = float(cumulative[-1])
     if total <= 0:
         cumulative, total = np.arange(1, n_layers + 1, dtype=np.float64), float(n_layers)
-    # Part k ends where the running weight first reaches k / n of the total.
-    cuts = np.searchsorted(cumulative, total * np.arange(1, n_parts) / n_parts, side="left") + 1
+    # Part k ends where the running weight comes nearest k / n of the total: cutting before
+    # layer c leaves cumulative[c - 1] below; c is the first layer reaching the target or the next.
+    targets = total * np.arange(1, n_parts) / n_parts
+    reach = np.searchsorted(cumulative, targets, side="left")  # first layer whose running weight >= target
+    below = np.where(reach > 0, cumulative[np.maximum(reach - 1, 0)], 0.0)  # weight below a cut at `reach`
+    cuts = np.where(targets - below <= cumulative[reach] - targets, reach, reach + 1)
     bounds = [0]
     for c in cuts.tolist():
         c = max(c, bounds[-1] + min_layers)
