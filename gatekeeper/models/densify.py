@@ -195,7 +195,7 @@ class MeshSource:
         u = [c[:, 1] - c[:, 0] for c in (cx, cy, cz)]  # (t,) x, y, z of corner 1 - corner 0
         w = [c[:, 2] - c[:, 0] for c in (cx, cy, cz)]  # corner 2 - corner 0
         normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
-        steep = np.hypot(normal[0], normal[1]) >= (2 * self.z_step_mm / self.xy_step_mm) * np.abs(normal[2])
+        steep = _xy_length(normal[0], normal[1]) >= (2 * self.z_step_mm / self.xy_step_mm) * np.abs(normal[2])
         steep &= (normal[0] != 0) | (normal[1] != 0) | (normal[2] != 0)  # zero-area: the grid
         self._init_levels(cx[steep], cy[steep], cz[steep])
         return steps[~steep], faces[~steep]
@@ -237,7 +237,7 @@ class MeshSource:
         small = longest_xy2 <= s * s * (1 - 1e-9)
         anchor = small & (extent >= o * (1 - 1e-9))
         normal = (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])  # np.cross
-        across = np.hypot(normal[0], normal[1])  # g = across / |normal z|
+        across = _xy_length(normal[0], normal[1])  # g = across / |normal z|
         upright = np.abs(normal[2])
         # g >= o / s: a slab's lowest line (B_b, o / 2 above its floor) is then <= s / 2 away in xy
         # from every point of the triangle below it, and likewise its highest line from above.
@@ -337,7 +337,7 @@ class MeshSource:
             for d, rise in ((self._long_d, self._level_zmax - self._level_zmin),
                             (self._lower_d, self._mid_z - self._level_zmin),
                             (self._upper_d, self._level_zmax - self._mid_z)):
-                length = np.hypot(d[0], d[1])
+                length = _xy_length(d[0], d[1])
                 n = np.ceil(length / spacing - 1e-9)  # divisions at most `spacing` long
                 sparse = ((gap * (rise * inv_g + length) > 2 * s * rise * margin)
                           | (face * length > s * rise * margin))
@@ -715,7 +715,7 @@ class MeshSource:
             base = np.where(below, low, self._mid_xy[a][t])
             stop = base + short_part * np.where(below, self._lower_d[a][t], self._upper_d[a][t])
             ends.append((start, stop - start))
-        length = np.hypot(ends[0][1], ends[1][1])
+        length = _xy_length(ends[0][1], ends[1][1])
         if self._layers is None:
             gaps = np.ceil(length / self.xy_step_mm - 1e-9).astype(np.int64)  # (rows,) >= 0
         else:
@@ -776,6 +776,12 @@ def _cell_index(coordinate: np.ndarray, origin: float, cell_mm: float, cells: in
     np.multiply(offset, 1.0 / cell_mm, out=offset)  # in place: one temporary, not two
     np.clip(offset, 0, cells - 1, out=offset)
     return offset.astype(np.int32)
+
+
+def _xy_length(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """sqrt(dx^2 + dy^2), shape of dx, mm: np.hypot's guard against overflow costs twice the time,
+    and mm lengths of a printable model are nowhere near overflowing."""
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def _reaching(zmin: np.ndarray, zmax: np.ndarray, running: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:

@@ -61,8 +61,31 @@ class MeshParts:
         The triangles kept are those with zmin <= z_hi and zmax >= z_lo: every one a slab or
         a cut inside the range can touch (one more at an exact boundary costs nothing).
         """
+        vertices, faces = self._share(z_lo, z_hi)
+        return (MeshSource(vertices, faces, xy_step_mm=self.xy_step_mm, z_step_mm=self.z_step_mm, layers=self.layers),
+                MeshContainment(vertices, faces).inside_mask)
+
+    def _share(self, z_lo: float, z_hi: float) -> tuple[np.ndarray, np.ndarray]:
+        """The vertices (v', 3) and faces (f', 3) a z range needs, in ascending z.
+
+        The triangles reaching [z_lo, z_hi] (zmin <= z_hi and zmax >= z_lo), the vertices they
+        use plus any vertex with z in the range (an unused vertex is still a point of its
+        slab), renumbered in ascending z, and the triangles in order of their lowest corner
+        (their smallest index then). Each triangle keeps its corner order, so its samples and
+        its cuts are the same numbers; the builds' sorts then run over ordered data (a stable
+        sort of 735k random lowest z took 83 ms, of ordered ones 3 ms) and their gathers, like
+        every slab's and cut's later, read neighbouring memory.
+        """
         faces = self.faces[(self._zmin <= z_hi) & (self._zmax >= z_lo)]
-        return self.source(faces), MeshContainment(self.vertices, faces).inside_mask
+        z = self.vertices[:, 2]
+        keep = (z >= z_lo) & (z <= z_hi)
+        keep[faces.ravel()] = True
+        kept = np.flatnonzero(keep)
+        kept = kept[np.argsort(z[kept])]  # ties in any order: the same points either way
+        rank = np.empty(len(z), dtype=np.int64)
+        rank[kept] = np.arange(len(kept))
+        faces = rank[faces]
+        return self.vertices[kept], faces[np.argsort(faces.min(axis=1))]
 
     def layer_weights(self, grid) -> np.ndarray:
         """Triangles reaching each layer's slab plus a constant, shape (n_layers,): its relative cost.
