@@ -195,18 +195,19 @@ def test_a_mesh_split_anywhere_gives_the_same_result(name, monkeypatch):
             np.testing.assert_array_equal(getattr(view_a, field), getattr(view_b, field))
 
 
-def test_mesh_parts_weigh_each_layer_by_the_triangles_reaching_it():
+def test_mesh_parts_weigh_each_layer_by_its_vertices():
     from gatekeeper.models.mesh_parts import MeshParts
 
-    vertices, faces = _meshes()["hollow-box"]
+    vertices, faces = _meshes()["open-box"]  # subdivided: its vertices spread over every layer
     vertices = vertices - vertices.min(axis=0)
     grid = LayerGrid.covering(np.array([vertices.min(axis=0), vertices.max(axis=0)]), 0.5, 0.3, 0.15)
     weights = MeshParts(vertices, faces, 0.25, 0.075, (grid.z0, 0.3, 0.15)).layer_weights(grid)
-    z = vertices[faces][:, :, 2]
-    reaching = np.array([np.count_nonzero((z.min(axis=1) < hi) & (z.max(axis=1) >= lo))
-                         for lo, hi in map(grid.slab, range(grid.n_layers))])
-    assert reaching.min() > 0 and reaching.max() > reaching.min()  # the walls and the lids differ
-    np.testing.assert_allclose(weights - reaching, 0.25 * reaching.mean())
+    z = vertices[:, 2]
+    per_layer = np.array([np.count_nonzero((z >= grid.layer_bottom(i)) & (z < grid.layer_bottom(i + 1)))
+                          for i in range(grid.n_layers)])
+    per_layer[-1] += np.count_nonzero(z >= grid.layer_bottom(grid.n_layers))  # the top vertices: the last layer
+    assert per_layer.sum() == len(z) and per_layer.max() > per_layer.min() > 0  # the lids hold more
+    np.testing.assert_allclose(weights - per_layer, 0.25 * per_layer.mean())
 
 
 def test_grid_slabs_are_each_layers_slab_to_the_bit():
@@ -275,14 +276,3 @@ def test_the_command_line_takes_workers_and_prints_the_same_report(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--workers: must be at least 1" in bad.stderr
 
-
-@settings(max_examples=200, deadline=None)
-@given(st.floats(-5, 5), st.floats(0.05, 3), st.integers(1, 40),
-       st.lists(st.floats(-20, 150, allow_nan=False), min_size=1, max_size=50))
-def test_counting_edges_by_arithmetic_is_a_binary_search(start, step, n, values):
-    from gatekeeper.models.mesh_parts import _count_at_or_below
-
-    edges = start + np.arange(n) * step
-    values = np.array(values + edges.tolist())  # the edges themselves: the rounding-prone cases
-    got = _count_at_or_below(edges, values, (values - edges[0]) / step + 1)
-    np.testing.assert_array_equal(got, np.searchsorted(edges, values, side="right"))

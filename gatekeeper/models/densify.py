@@ -154,9 +154,10 @@ class MeshSource:
         apex = np.argmax(steps, axis=1)  # (t,) corner opposite the longest edge
         rows = np.arange(len(faces))
         first, second = (apex + 1) % 3, (apex + 2) % 3
-        origin = vertices[faces[rows, apex]]  # (t, 3) V
-        e1 = vertices[faces[rows, first]] - origin  # (t, 3) V -> next corner: steps between rows
-        e2 = vertices[faces[rows, second]] - origin  # (t, 3) V -> other corner: along a row
+        # np.take(axis=0) gathers rows of an (n, 3) array several times faster than fancy indexing.
+        origin = np.take(vertices, faces[rows, apex], axis=0)  # (t, 3) V
+        e1 = np.take(vertices, faces[rows, first], axis=0) - origin  # (t, 3) V -> next corner: steps between rows
+        e2 = np.take(vertices, faces[rows, second], axis=0) - origin  # (t, 3) V -> other corner: along a row
         n1 = np.maximum(np.ceil(steps[rows, second] - 1e-9), 1)  # e1 is opposite `second`
         n2 = np.maximum(np.ceil(steps[rows, first] - 1e-9), 1)
         n3 = np.maximum(np.ceil(steps[rows, apex] - 1e-9), 1)  # the far edge, sampled on its own
@@ -164,7 +165,7 @@ class MeshSource:
         zmin = np.minimum(np.minimum(z_a, z_b), z_c)
         zmax = np.maximum(np.maximum(z_a, z_b), z_c)
         by_zmin = np.argsort(zmin, kind="stable")
-        self._origin, self._e1, self._e2 = origin[by_zmin], e1[by_zmin], e2[by_zmin]
+        self._origin, self._e1, self._e2 = (np.take(a, by_zmin, axis=0) for a in (origin, e1, e2))
         self._n1, self._n2, self._n3 = n1[by_zmin], n2[by_zmin], n3[by_zmin]  # (t,) float divisions
         self._zmin = zmin[by_zmin]  # (t,) ascending
         self._zmax = zmax[by_zmin]
@@ -631,12 +632,13 @@ class MeshSource:
         i = (np.arange(len(row_tri)) - np.repeat(np.cumsum(rows_per) - rows_per, rows_per)
              + np.repeat(i_first, rows_per)).astype(np.float64)
         t = tri[row_tri]
-        origins = self._origin[t] + (i / n1[row_tri])[:, None] * self._e1[t]  # (rows, 3)
-        steps = self._e2[t] / n2[row_tri][:, None]  # (rows, 3)
+        origins = np.take(self._origin, t, axis=0) + (i / n1[row_tri])[:, None] * np.take(self._e1, t, axis=0)  # (rows, 3)
+        steps = np.take(self._e2, t, axis=0) / n2[row_tri][:, None]  # (rows, 3)
         last = np.floor(n2[row_tri] * (1 - i / n1[row_tri]) + 1e-9)  # (rows,) last j inside
         # The far edge (e1 end -> e2 end) as one more row per triangle.
-        far_origin = self._origin[tri] + self._e1[tri]
-        far_step = (self._e2[tri] - self._e1[tri]) / self._n3[tri][:, None]
+        origin, e1, e2 = (np.take(a, tri, axis=0) for a in (self._origin, self._e1, self._e2))
+        far_origin = origin + e1
+        far_step = (e2 - e1) / self._n3[tri][:, None]
         return _along_rows(np.concatenate([origins, far_origin]), np.concatenate([steps, far_step]),
                            np.concatenate([last, self._n3[tri]]), z_lo, z_hi, pad)
 

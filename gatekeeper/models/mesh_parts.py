@@ -38,7 +38,7 @@ class MeshParts:
     Notes
     -----
     Construction is O(f): each triangle's lowest and highest z. `restricted` is O(f) to pick
-    the triangles plus the builds on them; `layer_weights` O(f log layers).
+    the triangles plus the builds on them; `layer_weights` O(v).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, xy_step_mm: float, z_step_mm: float,
@@ -76,7 +76,9 @@ class MeshParts:
         sort of 735k random lowest z took 83 ms, of ordered ones 3 ms) and their gathers, like
         every slab's and cut's later, read neighbouring memory.
         """
-        faces = self.faces[(self._zmin <= z_hi) & (self._zmax >= z_lo)]
+        # np.compress and np.take(axis=0) select rows of an (n, 3) array 5-8x faster than
+        # boolean or fancy indexing does.
+        faces = np.compress((self._zmin <= z_hi) & (self._zmax >= z_lo), self.faces, axis=0)
         z = self.vertices[:, 2]
         keep = (z >= z_lo) & (z <= z_hi)
         keep[faces.ravel()] = True
@@ -85,45 +87,30 @@ class MeshParts:
         rank = np.empty(len(z), dtype=np.int64)
         rank[kept] = np.arange(len(kept))
         faces = rank[faces]
-        return self.vertices[kept], faces[np.argsort(faces.min(axis=1))]
+        lowest = np.minimum(np.minimum(faces[:, 0], faces[:, 1]), faces[:, 2])  # 3x faster than min(axis=1)
+        return np.take(self.vertices, kept, axis=0), np.take(faces, np.argsort(lowest), axis=0)
 
     def layer_weights(self, grid) -> np.ndarray:
-        """Triangles reaching each layer's slab plus a constant, shape (n_layers,): its relative cost.
+        """Vertices in each layer plus a constant, shape (n_layers,): its relative cost.
 
-        The constant (a quarter of the mean count) stands for the per-layer work that does not
-        grow with the triangles (labelling the crop, the air, the graph bookkeeping).
+        A layer's sampling, containment and labelling grow with the triangles it cuts, which a
+        scan's or a CAD export's vertices follow closely enough to balance the parts; counting
+        vertices is one O(v) bincount, where exact per-slab triangle counts cost 22 ms of the
+        dragon before any process could start. The constant (a quarter of the mean) stands
+        for the work that does not grow with the triangles (the crop, the air, the graph).
+
+        Examples
+        --------
+        >>> from gatekeeper.topology.layers import LayerGrid
+        >>> v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.1], [0, 0, 2.0]])  # three low corners, one apex
+        >>> grid = LayerGrid.covering(np.array([[0, 0, 0], [1, 1, 2.0]]), 0.5, 1.0, 0.5)
+        >>> MeshParts(v, np.array([[0, 1, 2], [0, 1, 3]]), 0.25, 0.25, (0.0, 1.0, 0.5)).layer_weights(grid).tolist()
+        [3.3333333333333335, 0.3333333333333333, 1.3333333333333333]
         """
-        lo, hi = grid.slabs()
-        # A triangle reaches the slabs first..last: first is the first slab with hi > zmin, last
-        # the last with lo <= zmax (both edges ascend). A difference array then counts them in
-        # O(f), where sorting the triangles' z took 0.1 s of the dragon's 871k faces.
-        dz = grid.layer_height_mm
-        first = _count_at_or_below(hi, self._zmin, (self._zmin - hi[0]) / dz + 1)
-        last = _count_at_or_below(lo, self._zmax, (self._zmax - lo[0]) / dz + 1) - 1
-        reach = first <= last
-        diff = np.bincount(first[reach], minlength=grid.n_layers + 1)[:grid.n_layers + 1].astype(np.int64)
-        diff -= np.bincount(last[reach] + 1, minlength=grid.n_layers + 1)[:grid.n_layers + 1]
-        counts = np.cumsum(diff[:grid.n_layers]).astype(np.float64)
+        layer = np.floor((self.vertices[:, 2] - grid.z0) / grid.layer_height_mm)
+        np.clip(layer, 0, grid.n_layers - 1, out=layer)
+        counts = np.bincount(layer.astype(np.intp), minlength=grid.n_layers).astype(np.float64)
         return counts + 0.25 * max(float(counts.mean()), 1.0)
-
-
-def _count_at_or_below(edges: np.ndarray, values: np.ndarray, guess: np.ndarray) -> np.ndarray:
-    """How many of the ascending, evenly spaced `edges` are <= each value: searchsorted(edges,
-    values, "right"), from an arithmetic `guess` corrected by one step each way against the
-    edges themselves (exact for the floats; 7x faster than a binary search of unsorted values).
-
-    Examples
-    --------
-    >>> _count_at_or_below(np.array([0.0, 1.0, 2.0]), np.array([-1, 0, 0.5, 2.0, 9]), np.array([0, 1, 1.5, 3, 10]))
-    array([0, 1, 1, 3, 3])
-    """
-    n = len(edges)
-    count = np.clip(np.floor(guess), 0, n).astype(np.int64)
-    below = (count < n) & (edges[np.minimum(count, n - 1)] <= values)  # one more edge is <= the value
-    count[below] += 1
-    above = (count > 0) & (edges[np.maximum(count - 1, 0)] > values)  # the last counted edge is not
-    count[above] -= 1
-    return count
 
 
 class LazyMeshSource:

@@ -346,7 +346,8 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
     -------
     solid_labels : ndarray, shape (k,) int64
         0-based solid component of each filled cell, numbered in raster order of first cell
-        (the order a dense labelling of the solid image gives).
+        (the order a dense labelling of the solid image gives); `labels` itself (int64) when
+        nothing merges, so a caller can tell by identity that the components kept their names.
     n_solid : int
     solid_holes : ndarray, shape (n_solid,) int64
         A filled-in region was a hole of exactly one of the components it merges; the rest of
@@ -379,7 +380,7 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
         # so nothing merges and each such region was one of its holes; no neighbours to read.
         region_component = np.full(n_air + 1, -1, dtype=np.int64)
         region_component[filled_in] = 0
-        return labels.astype(np.int64), 1, holes.astype(np.int64) - len(filled_in), region_component
+        return labels.astype(np.int64, copy=False), 1, holes.astype(np.int64) - len(filled_in), region_component
     flat_air = air_labels.ravel()
     offsets = np.array([-width - 1, -width, -width + 1, -1, 1, width - 1, width, width + 1])
     around = flat_air[(cells[:, None] + offsets).ravel()]  # (8k,) air label next to each cell
@@ -395,7 +396,7 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
         region_component = np.full(n_air + 1, -1, dtype=np.int64)
         region_component[pair // n] = pair % n
         solid_holes = holes.astype(np.int64) - np.bincount(pair % n, minlength=n)
-        return labels.astype(np.int64), n, solid_holes, region_component
+        return labels.astype(np.int64, copy=False), n, solid_holes, region_component
     # Graph: components 0..n-1, regions n + label; filled-in regions glue their neighbours.
     graph = coo_matrix((np.ones(len(comp_of), np.int8), (comp_of, n + region_of)), shape=(n + n_air + 1,) * 2)
     _, group = connected_components(graph, directed=False)

@@ -56,6 +56,14 @@ class CellLabels:
     width: int
     image: np.ndarray | None = None  # (h, w) int32 dense labels (0 empty), for a solid that is not sparse
     _table: np.ndarray | None = field(default=None, repr=False)  # label per flat crop cell, made by `at`
+    _sums: tuple | None = field(default=None, repr=False)  # per component counts, sums, extents (component_attributes)
+
+    def same_components(self, other: "CellLabels") -> bool:
+        """Whether both hold the very same cells and labels (arrays shared, not compared): the
+        printed solid of a layer whose filled-in air merged nothing names its components as
+        the shell does, so their band edges and extents are the shell's."""
+        return self is other or (self.image is None and other.image is None and self.cells is other.cells
+                                 and self.labels is other.labels)
 
     @classmethod
     def from_image(cls, labels: np.ndarray, row0: int, col0: int, n: int | None = None,
@@ -194,11 +202,9 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
         return LayerNodes.empty(layer, z)
     if comp.image is not None:
         return _dense_attributes(comp, grid, layer, holes, hole_sizes)
-    rr, cc = np.divmod(comp.cells, comp.width)  # (k,) crop rows and columns
-    lab = comp.labels
-    cells = np.bincount(lab, minlength=n)  # (n,) int
-    sum_c = np.bincount(lab, weights=cc, minlength=n) + cells * comp.col0  # (n,) grid columns
-    sum_r = np.bincount(lab, weights=rr, minlength=n) + cells * comp.row0
+    if comp._sums is None:
+        comp._sums = _component_sums(comp)
+    cells, sum_r, sum_c, lo_c, hi_c, lo_r, hi_r = comp._sums
     if extra is not None:
         cells = cells + extra[0]
         sum_r, sum_c = sum_r + extra[1], sum_c + extra[2]
@@ -206,6 +212,25 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
     centroid = np.empty((n, 2))
     centroid[:, 0] = grid.x0 + (sum_c / cells + 0.5) * r  # (n,) mm
     centroid[:, 1] = grid.y0 + (sum_r / cells + 0.5) * r
+    bbox = np.empty((n, 4))
+    bbox[:, 0] = grid.x0 + (lo_c + comp.col0) * r
+    bbox[:, 1] = grid.y0 + (lo_r + comp.row0) * r
+    bbox[:, 2] = grid.x0 + (hi_c + comp.col0 + 1) * r
+    bbox[:, 3] = grid.y0 + (hi_r + comp.row0 + 1) * r
+    return LayerNodes(layer, z, cells.astype(np.int64), bbox, centroid, np.asarray(holes, dtype=np.int64).reshape(n),
+                      hole_sizes)
+
+
+def _component_sums(comp: CellLabels) -> tuple:
+    """(cells, sum of grid rows, sum of grid columns, min and max crop column, min and max crop
+    row) per component of sparse cells, each shape (n,): what a layer's node columns are made
+    of, kept on `comp` so the printed solid that shares its components reuses them."""
+    n = comp.n
+    rr, cc = np.divmod(comp.cells, comp.width)  # (k,) crop rows and columns
+    lab = comp.labels
+    cells = np.bincount(lab, minlength=n)  # (n,) int
+    sum_c = np.bincount(lab, weights=cc, minlength=n) + cells * comp.col0  # (n,) grid columns
+    sum_r = np.bincount(lab, weights=rr, minlength=n) + cells * comp.row0
     if n <= 16:  # a pass per component beats sorting a big solid's cells
         lo_c, hi_c, lo_r, hi_r = (np.empty(n, np.int64) for _ in range(4))
         for k in range(n):
@@ -217,13 +242,7 @@ def component_attributes(comp: CellLabels, grid, layer: int, holes: np.ndarray,
         starts = np.flatnonzero(np.r_[True, lab[order][1:] != lab[order][:-1]])
         lo_c, hi_c = np.minimum.reduceat(cc[order], starts), np.maximum.reduceat(cc[order], starts)
         lo_r, hi_r = np.minimum.reduceat(rr[order], starts), np.maximum.reduceat(rr[order], starts)
-    bbox = np.empty((n, 4))
-    bbox[:, 0] = grid.x0 + (lo_c + comp.col0) * r
-    bbox[:, 1] = grid.y0 + (lo_r + comp.row0) * r
-    bbox[:, 2] = grid.x0 + (hi_c + comp.col0 + 1) * r
-    bbox[:, 3] = grid.y0 + (hi_r + comp.row0 + 1) * r
-    return LayerNodes(layer, z, cells.astype(np.int64), bbox, centroid, np.asarray(holes, dtype=np.int64).reshape(n),
-                      hole_sizes)
+    return cells, sum_r, sum_c, lo_c, hi_c, lo_r, hi_r
 
 
 def _dense_attributes(comp: CellLabels, grid, layer, holes, hole_sizes) -> LayerNodes:

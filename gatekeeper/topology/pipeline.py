@@ -347,7 +347,10 @@ def _solid_layer(cur: _Layer, stats: AirStats, fill: np.ndarray | None, graph: M
             return comp
         labels, n, holes, region_comp = fill_components(comp.cells, comp.labels, comp.n, cur.holes, comp.width,
                                                         air.labels, fill)
-        solid = CellLabels(comp.cells, labels, n, comp.row0, comp.col0, comp.width)
+        # Nothing merged (fill_components hands back the shell's labels): the same components,
+        # so the shell's counts and extents carry over (the filled-in air is added as `extra`).
+        same = labels is comp.labels
+        solid = CellLabels(comp.cells, labels, n, comp.row0, comp.col0, comp.width, _sums=comp._sums if same else None)
         k = np.flatnonzero(fill)
         extra = tuple(np.bincount(region_comp[k], weights=w[k - 1], minlength=n)
                       for w in (stats.cells, stats.sum_r, stats.sum_c))
@@ -629,7 +632,10 @@ def _first_pass(source, grid: LayerGrid, inside, homology: str, persistence: boo
         if mesh:
             s_comp = _solid_layer(cur, stats, None, solid_graph, grid, i, persistence)
             if prev_solid is not None and own:
-                _add_band_edges(solid_graph, prev.raster.band_up, grid.nx, prev_solid, s_comp, i)
+                if prev_solid.same_components(prev.comp) and s_comp.same_components(cur.comp):
+                    solid_graph.set_edges(i, filled_graph.edges[i])  # the same labels read at the same cells
+                else:
+                    _add_band_edges(solid_graph, prev.raster.band_up, grid.nx, prev_solid, s_comp, i)
             prev_solid = s_comp
         else:
             thick.push(cur.raster)
