@@ -34,11 +34,15 @@ def test_plans_cover_every_layer_once_in_parts_of_at_least_min_layers(weights, n
         assert all(b - a >= min_layers for a, b in plan)
 
 
-def test_plans_balance_the_weights():
+def test_plans_balance_the_weights_with_a_lighter_first_part():
     weights = np.r_[np.full(100, 1.0), np.full(100, 3.0)]  # the top half costs three times as much
     (a, b), (c, d) = plan_parts(weights, 2)
-    assert abs(weights[a:b].sum() - weights.sum() / 2) <= weights.max()  # half, to within one layer
-    assert b == 133  # 100 + 33 layers of weight 3 come nearest half of 400 (199)
+    first = parallel._PARENT_SHARE / 2 * weights.sum()  # this process's part: it also forks and merges
+    assert parallel._PARENT_SHARE < 1
+    assert abs(weights[a:b].sum() - first) <= weights.max()  # to within one layer
+    assert b == 129  # 100 + 29 layers of weight 3 come nearest 0.47 of 400 (187 of 188)
+    thirds = plan_parts(np.ones(300), 3)
+    assert [b - a for a, b in thirds] == [94, 103, 103]  # the others share the rest equally
 
 
 def test_forked_results_come_back_in_task_order_with_their_progress():

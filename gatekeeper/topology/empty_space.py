@@ -468,6 +468,9 @@ class AirRegions:
         return out
 
 
+_PER_LAYER_ARRAYS = ("_cells", "_sum_r", "_sum_c", "_inside")
+
+
 class AirStack:
     """Feed layers bottom to top with `push`, then `finish` to get the AirRegions.
 
@@ -549,8 +552,25 @@ class AirStack:
         self._prev = upper._prev
 
     def __getstate__(self) -> dict:
-        # Sent between processes without the last layer's crop: only `push` reads it.
-        return {**self.__dict__, "_prev": None}
+        # Sent between processes without the last layer's crop (only `push` reads it) and with
+        # the per-layer arrays packed into a few (parallel.pack_ragged).
+        from gatekeeper.topology.parallel import pack_ragged
+
+        state = {**self.__dict__, "_prev": None}
+        for name in _PER_LAYER_ARRAYS:
+            state[name] = pack_ragged(state[name])
+        lowers = [lower for lower, _ in self._empty_edges]
+        state["_empty_edges"] = (lowers, pack_ragged([pairs for _, pairs in self._empty_edges]))
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        from gatekeeper.topology.parallel import unpack_ragged
+
+        for name in _PER_LAYER_ARRAYS:
+            state[name] = unpack_ragged(state[name])
+        lowers, pairs = state["_empty_edges"]
+        state["_empty_edges"] = list(zip(lowers, unpack_ragged(pairs)))
+        self.__dict__.update(state)
 
     def _stats(self, air: AirLayer, stats: "AirStats | None") -> None:
         st = stats if stats is not None else air_stats(air)

@@ -326,6 +326,38 @@ def cells_to_image(cells: np.ndarray, labels: np.ndarray, shape: tuple[int, int]
     return image
 
 
+def _joined(n_nodes: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of a small graph: for each node, the smallest node id of its component.
+
+    Parameters
+    ----------
+    n_nodes : int
+    a, b : ndarray, shape (m,) int
+        The edges (a[i], b[i]), each pair once (a layer's component-region touches: a few dozen).
+
+    Notes
+    -----
+    Min-label propagation with pointer jumping, O(m) per round and a few rounds: for the
+    graphs of one layer it takes tens of microseconds, where building a scipy sparse matrix
+    for csgraph.connected_components took 0.4 ms (96 of the dragon's 198 lower layers need one).
+
+    Examples
+    --------
+    >>> _joined(5, np.array([0, 3]), np.array([2, 4])).tolist()
+    [0, 1, 0, 3, 3]
+    """
+    label = np.arange(n_nodes)
+    while True:
+        low = np.minimum(label[a], label[b])
+        new = label.copy()
+        np.minimum.at(new, a, low)
+        np.minimum.at(new, b, low)
+        new = new[new]  # jump: a node takes its label's label
+        if np.array_equal(new, label):
+            return label
+        label = new
+
+
 def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.ndarray, width: int,
                     air_labels: np.ndarray, fill: np.ndarray) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
     """Components and holes after whole in-layer air regions are filled in (the printed solid).
@@ -370,9 +402,6 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
     >>> (out[1], out[2].tolist(), out[3].tolist())
     (1, [0], [-1, -1, 0])
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     n_air = len(fill) - 1
     filled_in = np.flatnonzero(fill)
     if n == 1:
@@ -398,8 +427,7 @@ def fill_components(cells: np.ndarray, labels: np.ndarray, n: int, holes: np.nda
         solid_holes = holes.astype(np.int64) - np.bincount(pair % n, minlength=n)
         return labels.astype(np.int64, copy=False), n, solid_holes, region_component
     # Graph: components 0..n-1, regions n + label; filled-in regions glue their neighbours.
-    graph = coo_matrix((np.ones(len(comp_of), np.int8), (comp_of, n + region_of)), shape=(n + n_air + 1,) * 2)
-    _, group = connected_components(graph, directed=False)
+    group = _joined(n + n_air + 1, pair % n, n + pair // n)
     comp_group = group[:n]
     # Number the solid components by their first filled component (raster order of first cell).
     first = np.full(group.max() + 1, n, dtype=np.int64)

@@ -26,10 +26,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["plan_parts", "usable_workers", "run_forked", "MAX_WORKERS"]
+__all__ = ["plan_parts", "usable_workers", "run_forked", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
 
 MAX_WORKERS = 4  # a Raspberry Pi 4/5 has four cores; beyond that the merge and the fork dominate
 _COUNTER = struct.Struct("q")
+_PARENT_SHARE = 0.94
 
 
 def usable_workers(requested: int | None) -> int:
@@ -82,7 +83,11 @@ def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[t
         cumulative, total = np.arange(1, n_layers + 1, dtype=np.float64), float(n_layers)
     # Part k ends where the running weight comes nearest k / n of the total: cutting before
     # layer c leaves cumulative[c - 1] below; c is the first layer reaching the target or the next.
-    targets = total * np.arange(1, n_parts) / n_parts
+    # The first part is this process's own, which also forks, collects and merges the others:
+    # it gets _PARENT_SHARE of an equal share (measured on the dragon: the parent's part ended
+    # ~0.1 s after the child's with equal weights).
+    first_share = _PARENT_SHARE / n_parts
+    targets = total * (first_share + np.arange(n_parts - 1) * (1 - first_share) / (n_parts - 1))
     reach = np.searchsorted(cumulative, targets, side="left")  # first layer whose running weight >= target
     below = np.where(reach > 0, cumulative[np.maximum(reach - 1, 0)], 0.0)  # weight below a cut at `reach`
     cuts = np.where(targets - below <= cumulative[reach] - targets, reach, reach + 1)
@@ -173,6 +178,31 @@ def run_forked(work: Callable[[int, Callable[[], None]], object], n_tasks: int,
             except OSError:
                 pass
         counters.close()
+
+
+def pack_ragged(arrays: Sequence[np.ndarray]) -> tuple:
+    """A list of arrays as one (flat, lengths) pair, or the list itself when their dtypes or
+    trailing shapes differ: pickling one array instead of hundreds of small ones (a part's
+    columns per layer) took a 353 kB answer from 13 ms to a few.
+
+    Examples
+    --------
+    >>> packed = pack_ragged([np.array([1, 2]), np.array([], dtype=int), np.array([3])])
+    >>> [a.tolist() for a in unpack_ragged(packed)]
+    [[1, 2], [], [3]]
+    """
+    arrays = list(arrays)
+    if not arrays or any(a.dtype != arrays[0].dtype or a.shape[1:] != arrays[0].shape[1:] for a in arrays):
+        return ("list", arrays)
+    return ("flat", np.concatenate(arrays), np.array([len(a) for a in arrays], dtype=np.int64))
+
+
+def unpack_ragged(packed: tuple) -> list:
+    """The list of arrays `pack_ragged` was given (views of one array)."""
+    if packed[0] == "list":
+        return packed[1]
+    _, flat, lengths = packed
+    return np.split(flat, np.cumsum(lengths)[:-1])
 
 
 def _child(work, k: int, tick, write_fd: int) -> None:

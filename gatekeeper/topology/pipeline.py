@@ -32,7 +32,7 @@ from gatekeeper.topology.empty_space import (AirLayer, AirRegions, AirStack, Air
 from gatekeeper.topology.homology import (EIGHT, cells_to_image, euler_holes, euler_holes_cells, fill_components,
                                           hole_regions, label_cells, label_components)
 from gatekeeper.topology.layers import LayerGrid, LayerRaster, rasterise_layer, slab_points
-from gatekeeper.topology.mapper import CellLabels, MapperGraph, band_edges, component_attributes
+from gatekeeper.topology.mapper import CellLabels, LayerNodes, MapperGraph, band_edges, component_attributes
 
 __all__ = ["LayerGrid", "LayerView", "TopologyResult", "run_topology"]
 
@@ -554,12 +554,44 @@ class _Pass:
     stop: int
     filled_layers: list
     filled_edges: list  # filled_edges[j] joins layers first + j - 1 and first + j
-    solid_layers: list
-    solid_edges: list
+    solid_layers: list | None  # None for a bare cloud (its solid is made after the pass)
+    solid_edges: list | None
     air: AirStack
     layer_air: list[int]
     thick: bool
     points: int
+
+    # Sent from a forked part to its parent: the columns of every layer packed into a few arrays.
+    def __getstate__(self) -> dict:
+        from gatekeeper.topology.parallel import pack_ragged
+
+        state = dict(self.__dict__)
+        for name in ("filled_layers", "solid_layers"):
+            layers = state[name]
+            if layers is not None:
+                state[name] = ([(n.layer, n.z_mm, n.hole_sizes) for n in layers],
+                               [pack_ragged([getattr(n, column) for n in layers]) for column in _NODE_COLUMNS])
+        for name in ("filled_edges", "solid_edges"):
+            if state[name] is not None:
+                state[name] = pack_ragged(state[name])
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        from gatekeeper.topology.parallel import unpack_ragged
+
+        for name in ("filled_layers", "solid_layers"):
+            if state[name] is not None:
+                heads, packed = state[name]
+                columns = [unpack_ragged(p) for p in packed]
+                state[name] = [LayerNodes(layer, z, *values, hole_sizes=sizes)
+                               for (layer, z, sizes), *values in zip(heads, *columns)]
+        for name in ("filled_edges", "solid_edges"):
+            if state[name] is not None:
+                state[name] = unpack_ragged(state[name])
+        self.__dict__.update(state)
+
+
+_NODE_COLUMNS = ("cells", "bbox_mm", "centroid_mm", "holes")  # LayerNodes' arrays, in its field order
 
 
 def _first_pass_parts(source, grid: LayerGrid, inside, homology, persistence, progress, workers, parts) -> list[_Pass]:
@@ -606,8 +638,9 @@ def _first_pass(source, grid: LayerGrid, inside, homology: str, persistence: boo
                 tick: Callable[[], None]) -> _Pass:
     """Stream layers first..stop-1 (after the seed layers below them, whose nodes are not kept)."""
     mesh = inside is not None
-    filled_graph = MapperGraph.for_grid(grid)
-    solid_graph = MapperGraph.for_grid(grid)
+    # Only layers first..stop-1 are kept (and the seeds written): no empty columns for the rest.
+    filled_graph = MapperGraph([None] * grid.n_layers, [None] * grid.n_layers)
+    solid_graph = MapperGraph([None] * grid.n_layers, [None] * grid.n_layers)
     stack = AirStack(grid, inside_is_model=mesh)
     thick = _ThickWalls()
     prev: _Layer | None = None
@@ -642,8 +675,12 @@ def _first_pass(source, grid: LayerGrid, inside, homology: str, persistence: boo
         prev = cur
         if own:
             tick()
-    return _Pass(first, stop, filled_graph.layers[first:stop], filled_graph.edges[first:stop],
-                 solid_graph.layers[first:stop], solid_graph.edges[first:stop], stack, layer_air, thick.found, points)
+    def edges(graph: MapperGraph) -> list:  # layer 0 has no layer below: no edges
+        return [e if e is not None else np.zeros((0, 2), np.int64) for e in graph.edges[first:stop]]
+
+    solid = (solid_graph.layers[first:stop], edges(solid_graph)) if mesh else (None, None)  # a cloud's comes later
+    return _Pass(first, stop, filled_graph.layers[first:stop], edges(filled_graph), *solid, stack, layer_air,
+                 thick.found, points)
 
 
 def _merge_passes(passes: list[_Pass], grid: LayerGrid) -> tuple[MapperGraph, MapperGraph, AirStack]:
@@ -651,7 +688,8 @@ def _merge_passes(passes: list[_Pass], grid: LayerGrid) -> tuple[MapperGraph, Ma
     filled, solid = MapperGraph.for_grid(grid), MapperGraph.for_grid(grid)
     for p in passes:
         filled.layers[p.first:p.stop], filled.edges[p.first:p.stop] = p.filled_layers, p.filled_edges
-        solid.layers[p.first:p.stop], solid.edges[p.first:p.stop] = p.solid_layers, p.solid_edges
+        if p.solid_layers is not None:
+            solid.layers[p.first:p.stop], solid.edges[p.first:p.stop] = p.solid_layers, p.solid_edges
     stack = passes[0].air
     for p in passes[1:]:
         stack.extend(p.air)
