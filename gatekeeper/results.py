@@ -17,14 +17,18 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gatekeeper.record_table import RecordTable
+
 __all__ = [
     "SCHEMA_ANALYSIS",
     "Resolution",
     "ModelInfo",
     "HoleInfo",
     "ComponentInfo",
+    "ComponentTable",
     "LayerInfo",
     "IslandInfo",
+    "IslandTable",
     "GraphSummary",
     "Leak",
     "EmptySpace",
@@ -92,10 +96,16 @@ class ComponentInfo(_Model):
     hole_sizes: list[HoleInfo] | None = None
 
 
+class ComponentTable(RecordTable):
+    """A layer's components as columns; reads, validates and serialises as list[ComponentInfo]."""
+
+    record = ComponentInfo
+
+
 class LayerInfo(_Model):
     index: int
     z_mm: float  # bottom of the layer, mm above the bed
-    components: list[ComponentInfo]
+    components: ComponentTable  # list[ComponentInfo] (kept as columns: a resin job has 10^5 and more)
 
 
 class IslandInfo(_Model):
@@ -109,6 +119,16 @@ class IslandInfo(_Model):
     supported: bool | None = None  # G-code jobs: support material lies below it (None = not known)
 
 
+class IslandTable(RecordTable):
+    """Islands as columns; reads, validates and serialises as list[IslandInfo]."""
+
+    record = IslandInfo
+
+    @classmethod
+    def empty(cls) -> "IslandTable":
+        return cls({name: None for name in IslandInfo.model_fields})
+
+
 class GraphSummary(_Model):
     """A Mapper graph of layer components (the filled shell, or the printed solid)."""
 
@@ -118,7 +138,7 @@ class GraphSummary(_Model):
     cycles: int  # cycle rank: edges - nodes + bodies
     holes: int  # total over all nodes
     islands: int
-    island_nodes: list[IslandInfo] = Field(default_factory=list)
+    island_nodes: IslandTable = Field(default_factory=IslandTable.empty)  # list[IslandInfo], as columns
     max_components_per_layer: int
     layers: list[LayerInfo] = Field(default_factory=list)
 

@@ -19,7 +19,7 @@ from itertools import repeat
 import networkx as nx
 import numpy as np
 
-from gatekeeper.results import GraphSummary, HoleInfo
+from gatekeeper.results import ComponentTable, GraphSummary, HoleInfo, IslandTable, LayerInfo
 
 __all__ = ["CellLabels", "LayerNodes", "MapperGraph", "component_attributes", "band_edges", "summarise_graph"]
 
@@ -393,33 +393,26 @@ class MapperGraph:
         """
         n_nodes, n_edges = self.number_of_nodes(), self.number_of_edges()
         bodies = self.bodies()
-        islands = []
+        island_columns: list[tuple] = []  # per layer with islands: (layer, ks, z, x, y)
         layers = []
         for i, (nodes, island) in enumerate(zip(self.layers, self.islands())):
             ks = np.flatnonzero(island)
             if len(ks):
-                xy = nodes.centroid_mm[ks]
-                islands += [{"layer": i, "component": k, "z_mm": nodes.z_mm, "x_mm": x, "y_mm": y}
-                            for k, x, y in zip(ks.tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())]
+                island_columns.append((i, ks, nodes.z_mm, nodes.centroid_mm[ks]))
             if reuse is not None and i not in changed:
                 layers.append(reuse.layers[i])
                 continue
-            columns = (nodes.cells.tolist(), nodes.bbox_mm.tolist(), nodes.holes.tolist())
-            if nodes.hole_sizes is None:  # the default left out: a third less to validate
-                components = [{"id": k, "cells": c, "bbox_mm": bb, "holes": h}
-                              for k, (c, bb, h) in enumerate(zip(*columns))]
-            else:
-                components = [{"id": k, "cells": c, "bbox_mm": bb, "holes": h, "hole_sizes": hs}
-                              for k, (c, bb, h, hs) in enumerate(zip(*columns, nodes.hole_sizes))]
-            layers.append({"index": i, "z_mm": nodes.z_mm, "components": components})
-        # One validation of the whole nested dict runs in pydantic's core, several times faster
-        # than building ~10^5 ComponentInfo objects one by one.
-        return GraphSummary.model_validate({
-            "nodes": n_nodes, "edges": n_edges, "bodies": bodies, "cycles": n_edges - n_nodes + bodies,
-            "holes": int(sum(int(nodes.holes.sum()) for nodes in self.layers)), "islands": len(islands),
-            "island_nodes": islands, "max_components_per_layer": max((nodes.n for nodes in self.layers), default=0),
-            "layers": layers,
-        })
+            # The node columns themselves (no copy, no per-component object): see RecordTable.
+            components = ComponentTable({"id": np.arange(nodes.n), "cells": nodes.cells, "bbox_mm": nodes.bbox_mm,
+                                         "holes": nodes.holes, "hole_sizes": nodes.hole_sizes})
+            layers.append(LayerInfo.model_construct(index=i, z_mm=nodes.z_mm, components=components))
+        islands = _island_table(island_columns)
+        return GraphSummary.model_construct(
+            nodes=n_nodes, edges=n_edges, bodies=bodies, cycles=n_edges - n_nodes + bodies,
+            holes=int(sum(int(nodes.holes.sum()) for nodes in self.layers)), islands=len(islands),
+            island_nodes=islands, max_components_per_layer=max((nodes.n for nodes in self.layers), default=0),
+            layers=layers,
+        )
 
     def to_networkx(self) -> nx.Graph:
         """The same graph as networkx: nodes (layer, k) with the attrs of LayerNodes.attributes, islands marked.
@@ -433,6 +426,20 @@ class MapperGraph:
             if i > 0 and len(e):
                 graph.add_edges_from(zip(zip(repeat(i - 1), e[:, 0].tolist()), zip(repeat(i), e[:, 1].tolist())))
         return graph
+
+
+def _island_table(per_layer: list[tuple]) -> IslandTable:
+    """The islands of every layer, [(layer, components (k,), z_mm, centroids (k, 2))], as one table."""
+    if not per_layer:
+        return IslandTable.empty()
+    counts = [len(ks) for _, ks, _, _ in per_layer]
+    xy = np.concatenate([c for _, _, _, c in per_layer])
+    return IslandTable({
+        "layer": np.repeat([layer for layer, _, _, _ in per_layer], counts),
+        "component": np.concatenate([ks for _, ks, _, _ in per_layer]),
+        "z_mm": np.repeat(np.array([z for _, _, z, _ in per_layer], dtype=np.float64), counts),
+        "x_mm": np.ascontiguousarray(xy[:, 0]), "y_mm": np.ascontiguousarray(xy[:, 1]), "supported": None,
+    })
 
 
 def summarise_graph(graph: nx.Graph, grid, reuse: GraphSummary | None = None,
