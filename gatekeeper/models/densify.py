@@ -248,11 +248,17 @@ class MeshSource:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_g = np.where(is_steep, upright[levels] / across[levels], 0.0)  # (t,) 1 / g, 0 for walls
         lines = np.maximum(np.ceil(dz * inv_g / s - 1e-9), 1)  # (t,) m: lines <= s apart in xy
-        self._init_levels(cx[levels], cy[levels], cz[levels], per_layer=lines, single=~is_steep, inv_g=inv_g)
         grid = np.flatnonzero(~small & ~steep)
-        steps = (np.sqrt(edge_steps(vertices, faces[grid], self.xy_step_mm, self.z_step_mm, squared=True))
+        corners = [np.take(c, levels, axis=0) for c in (cx, cy, cz)]
+        # The per-face temporaries go before _init_levels makes its own: ~40 % lower peak for the
+        # build, which in a fresh (forked) process is paid in page faults (0.06 s of 0.2 s).
+        del cx, cy, cz, u, w, longest_xy2, extent, small, anchor, normal, across, upright, steep
+        self._init_levels(*corners, per_layer=lines, single=~is_steep, inv_g=inv_g)
+        del corners
+        faces = np.take(faces, grid, axis=0)
+        steps = (np.sqrt(edge_steps(vertices, faces, self.xy_step_mm, self.z_step_mm, squared=True))
                  if len(grid) else np.zeros((0, 3)))
-        return steps, faces[grid]
+        return steps, faces
 
     def _init_levels(self, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray, *, per_layer: np.ndarray | None = None,
                      single: np.ndarray | None = None, inv_g: np.ndarray | None = None) -> None:

@@ -142,6 +142,7 @@ def run_forked(work: Callable[[int, Callable[[], None]], object], n_tasks: int,
         return tick
 
     children: dict[int, tuple[int, int]] = {}  # task -> (pid, read fd)
+    _trim_heap()
     try:
         for k in range(1, n_tasks):
             read_fd, write_fd = os.pipe()
@@ -250,6 +251,22 @@ def _collect(children: dict[int, tuple[int, int]], progress, total) -> dict[int,
             except Exception:  # noqa: BLE001 - a truncated answer (the child was killed while writing)
                 pass
     return answers
+
+
+def _trim_heap() -> None:
+    """Give the heap's free memory back to the kernel before forking (glibc malloc_trim).
+
+    After a fork every page is shared copy-on-write, and the parent's next allocations reuse
+    its free heap chunks, so each first write to one copies a page; a long-lived process (the
+    daemon's worker, a benchmark) holds hundreds of MB of such free memory. Trimmed pages are
+    fresh on next use instead: no copy.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _die_with_parent() -> None:
