@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -218,7 +219,7 @@ def run_benchmark(args) -> dict:
     #    from other work on the machine hits both alike; best of --repeat for each.
     base_cli = [sys.executable, "-m", "gatekeeper", "analyze", dragon, "--up", "y", "--scale-to-height", "100",
                 "--layer-height", str(PAPER["layer_height_mm"]), "--xy-resolution", str(PAPER["xy_mm"]),
-                "--quiet"] + (["--overlap", str(overlap)] if overlap else [])
+                "--quiet", "--json"] + (["--overlap", str(overlap)] if overlap else [])
     baseline_cli = [sys.executable, str(Path(__file__).resolve()), "--child", "baseline", "--dragon", dragon,
                     "--overlap", str(overlap or 0.5)]
     runs: dict[str, list] = {"points": [], "mesh": [], "baseline": []}
@@ -231,9 +232,23 @@ def run_benchmark(args) -> dict:
         figures[f"process_{key}_s"] = best[0]
         figures[f"process_{key}_peak_mib"] = max(r[2] for r in results)
         figures[f"process_{key}_all_s"] = [round(r[0], 3) for r in results]
+        if key != "baseline":  # the analysis time these processes reported (their JSON)
+            figures[f"fresh_paper_{key}_s"] = min(r[1]["timings_s"]["analysis"] for r in results)
     figures["baseline"] = min(runs["baseline"], key=lambda r: r[0])[1]
     figures["speedup_points_process"] = figures["process_baseline_s"] / figures["process_points_s"]
     figures["speedup_mesh_process"] = figures["process_baseline_s"] / figures["process_mesh_s"]
+
+    # 1b. The 0.2 / 0.4 mm analysis as a user gets it: `gatekeeper analyze --json` in a fresh
+    #     process (its report's timings_s.analysis), best and median of max(--repeat, 5).
+    fine_cli = [sys.executable, "-m", "gatekeeper", "analyze", dragon, "--up", "y", "--scale-to-height", "100",
+                "--layer-height", "0.2", "--xy-resolution", "0.4", "--json", "--quiet"]
+    for only, key in ((False, "mesh"), (True, "points")):
+        times = []
+        for _ in range(max(args.repeat, 5)):
+            _, data, _ = _run_child(fine_cli + (["--points-only"] if only else []))
+            times.append(data["timings_s"]["analysis"])
+        figures[f"fresh_0.2_0.4_{key}_s"] = {"best": min(times), "median": statistics.median(times),
+                                             "all": [round(t, 3) for t in times]}
 
     if not args.no_resin:  # 2. resin resolution, each in its own process for its own peak memory
         for only, key in ((False, "mesh"), (True, "points")):
@@ -343,12 +358,19 @@ def _report(f: dict) -> str:
         f"{ok(f['analysis_points_s'] < 0.3)}   {f['paper_points']}",
         f"analysis, densified mesh       {f['analysis_mesh_s']:.3f} s   (+ manifold3d reference "
         f"{f['reference_mesh_s']:.3f} s)   {f['paper_mesh']}",
+        f"  in fresh `gatekeeper analyze` processes (their reports, best): vertices {f['fresh_paper_points_s']:.3f} s, "
+        f"mesh {f['fresh_paper_mesh_s']:.3f} s   target < 0.3 s: vertices {ok(f['fresh_paper_points_s'] < 0.3)}, "
+        f"mesh {ok(f['fresh_paper_mesh_s'] < 0.3)}",
         f"--homology ripser / euler      {f['ripser_over_euler']:.1f}x slower "
         f"({f['analysis_points_ripser_s']:.3f} s; same holes: {f['ripser_holes_equal']})",
-        f"analysis 0.2 / 0.4 mm          vertices {f['analysis_0.2_0.4_points_s']:.3f} s "
+        f"analysis 0.2 / 0.4 mm (warm)   vertices {f['analysis_0.2_0.4_points_s']:.3f} s "
         f"({f['nodes_0.2_0.4_points']:,} nodes), mesh {f['analysis_0.2_0.4_mesh_s']:.3f} s "
         f"({f['nodes_0.2_0.4_mesh']:,} nodes)   target < 1 s: vertices {ok(f['analysis_0.2_0.4_points_s'] < 1)}, "
         f"mesh {ok(f['analysis_0.2_0.4_mesh_s'] < 1)}",
+        f"  fresh `gatekeeper analyze`   mesh best {f['fresh_0.2_0.4_mesh_s']['best']:.3f} s, median "
+        f"{f['fresh_0.2_0.4_mesh_s']['median']:.3f} s {f['fresh_0.2_0.4_mesh_s']['all']}; vertices best "
+        f"{f['fresh_0.2_0.4_points_s']['best']:.3f} s, median {f['fresh_0.2_0.4_points_s']['median']:.3f} s   "
+        f"target < 1 s (best): mesh {ok(f['fresh_0.2_0.4_mesh_s']['best'] < 1)}",
         f"  in one process (--workers 1) paper: vertices {f['one_process_s']['paper_points']:.3f} s, "
         f"mesh {f['one_process_s']['paper_mesh']:.3f} s; 0.2 / 0.4: vertices {f['one_process_s']['0.2_0.4_points']:.3f} s, "
         f"mesh {f['one_process_s']['0.2_0.4_mesh']:.3f} s; the figures above use {f['workers']} processes "

@@ -426,10 +426,14 @@ def _check_grid_size(bounds_mm: np.ndarray, resolution: Resolution, path: str | 
         )
 
 
-# A split analysis forks a process per part and merges the parts' graphs: a few ms each, which
-# a small model (the bundled samples: a few thousand triangles, ~0.1 s) never earns back.
-# Measured with benchmarks/bench_analysis.py (the dragon: 437k vertices, 871k faces).
-_PARALLEL_MIN_ITEMS = 100_000  # vertices + faces
+# A split analysis forks a process per part and merges the parts' graphs: some 20 ms, which
+# a small job never earns back. What a part saves is its share of building the mesh's
+# sampling and containment (grows with the triangles) and of the layer stream (grows with the
+# crops' cells). Measured on the dragon (benchmarks/bench_analysis.py): the mesh at the paper's
+# 31 layers (871k faces) 0.50 -> 0.26 s, the raw vertices there (437k points, 31 layers of
+# 90 x 45 cells) 0.075 -> 0.098 s, so a cloud is split only for a grid of many cells.
+_PARALLEL_MIN_FACES = 100_000
+_PARALLEL_MIN_CELL_LAYERS = 5_000_000  # nx * ny * layers
 _PARALLEL_MIN_LAYERS = 16
 
 
@@ -439,8 +443,9 @@ def _workers_for(requested: int | None, model: "LoadedModel", grid) -> int:
 
     n = usable_workers(requested)
     if requested is None:
-        items = len(model.vertices) + (len(model.faces) if model.is_mesh else 0)
-        if items < _PARALLEL_MIN_ITEMS or grid.n_layers < _PARALLEL_MIN_LAYERS:
+        big_mesh = model.is_mesh and len(model.faces) >= _PARALLEL_MIN_FACES
+        big_grid = grid.nx * grid.ny * grid.n_layers >= _PARALLEL_MIN_CELL_LAYERS
+        if grid.n_layers < _PARALLEL_MIN_LAYERS or not (big_mesh or big_grid):
             return 1
     return n
 

@@ -280,3 +280,21 @@ def test_the_command_line_takes_workers_and_prints_the_same_report(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--workers: must be at least 1" in bad.stderr
 
+
+
+def test_the_analysis_splits_only_jobs_big_enough_to_pay_for_the_forks(monkeypatch):
+    import gatekeeper.analysis as analysis
+    from gatekeeper.models.model import LoadedModel
+
+    monkeypatch.setattr(parallel, "usable_workers", lambda requested: 4 if requested is None else requested)
+    grid = lambda nx, ny, layers: LayerGrid(0, 0, 0, 1.0, 1.0, 0.5, nx, ny, layers)  # noqa: E731
+    cloud = LoadedModel(path="c.xyz", format="xyz", vertices=np.zeros((500_000, 3)), faces=None)
+    mesh = LoadedModel(path="m.stl", format="stl", vertices=np.zeros((10, 3)), faces=np.zeros((200_000, 3), int))
+    small_mesh = LoadedModel(path="s.stl", format="stl", vertices=np.zeros((8, 3)), faces=np.zeros((12, 3), int))
+    assert analysis._workers_for(None, cloud, grid(90, 45, 31)) == 1  # the paper's raw dragon: too few cells
+    assert analysis._workers_for(None, cloud, grid(375, 175, 501)) == 4  # the same at 0.2 / 0.4 mm
+    assert analysis._workers_for(None, mesh, grid(90, 45, 31)) == 4  # many triangles to index
+    assert analysis._workers_for(None, small_mesh, grid(50, 50, 40)) == 1
+    assert analysis._workers_for(None, small_mesh, grid(2000, 2000, 40)) == 4  # a resin grid
+    assert analysis._workers_for(None, mesh, grid(90, 45, 10)) == 1  # too few layers for two parts
+    assert analysis._workers_for(3, small_mesh, grid(5, 5, 2)) == 3  # asked for: as asked
