@@ -298,3 +298,45 @@ def test_the_analysis_splits_only_jobs_big_enough_to_pay_for_the_forks(monkeypat
     assert analysis._workers_for(None, small_mesh, grid(2000, 2000, 40)) == 4  # a resin grid
     assert analysis._workers_for(None, mesh, grid(90, 45, 10)) == 1  # too few layers for two parts
     assert analysis._workers_for(3, small_mesh, grid(5, 5, 2)) == 3  # asked for: as asked
+
+
+def test_a_part_process_dies_with_its_parent(tmp_path):
+    """The daemon kills a timed-out worker with SIGKILL: the processes it forked for its parts
+    must not live on (PR_SET_PDEATHSIG)."""
+    import subprocess
+    import sys
+    import time
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux's")
+    pid_file = tmp_path / "child.pid"
+    script = ("import os, sys, time\n"
+              "from gatekeeper.topology.parallel import run_forked\n"
+              "def work(k, tick):\n"
+              "    if k == 1:\n"
+              "        open(sys.argv[1], 'w').write(str(os.getpid()))\n"
+              "    time.sleep(60)\n"
+              "run_forked(work, 2)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script, str(pid_file)])
+    try:
+        deadline = time.monotonic() + 30
+        while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        child = int(pid_file.read_text())
+        assert _alive(child)
+    finally:
+        parent.kill()
+        parent.wait()
+    deadline = time.monotonic() + 10
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
+
+
+def _alive(pid: int) -> bool:
+    """Running (not gone, not a zombie waiting to be reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False

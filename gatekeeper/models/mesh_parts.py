@@ -27,13 +27,9 @@ class MeshParts:
 
     Parameters
     ----------
-    vertices : ndarray, shape (v, 3)
-        mm, placed on the bed.
-    faces : ndarray, shape (f, 3) int
-    xy_step_mm, z_step_mm : float
-        As MeshSource.
-    layers : (z0_mm, layer_height_mm, overlap_mm)
-        As MeshSource: the layer grid the parts are read on.
+    vertices, faces, xy_step_mm, z_step_mm, layers
+        As MeshSource ((v, 3) mm placed on the bed, (f, 3) int, mm, mm, and the layer grid
+        (z0_mm, layer_height_mm, overlap_mm) the parts are read on).
 
     Notes
     -----
