@@ -229,7 +229,7 @@ def analyze_file(
         M500 and truncation need no printer). `gatekeeper analyze` sets it; the daemon leaves
         it off because it runs `check_gcode` itself with its config's allow list.
     workers : int or None
-        See `analyze_model` (models only; G-code is analysed in this process).
+        See `analyze_model`.
 
     Returns
     -------
@@ -244,7 +244,7 @@ def analyze_file(
     t_start = time.perf_counter()
     path = Path(path)
     if path.suffix.lower() in GCODE_SUFFIXES:
-        return _analyze_gcode(path, resolution=resolution, homology=homology, persistence=persistence,
+        return _analyze_gcode(path, resolution=resolution, homology=homology, persistence=persistence, workers=workers,
                               supports=True if supports else None, progress=progress, profile=profile,
                               checks=True if (gcode_checks or profile is not None) else None)
     # The topology stack (scipy.ndimage, networkx) takes ~0.5 s to import, about as long as
@@ -426,28 +426,11 @@ def _check_grid_size(bounds_mm: np.ndarray, resolution: Resolution, path: str | 
         )
 
 
-# A split analysis forks a process per part and merges the parts' graphs: some 20 ms, which
-# a small job never earns back. What a part saves is its share of building the mesh's
-# sampling and containment (grows with the triangles) and of the layer stream (grows with the
-# crops' cells). Measured on the dragon (benchmarks/bench_analysis.py): the mesh at the paper's
-# 31 layers (871k faces) 0.50 -> 0.26 s, the raw vertices there (437k points, 31 layers of
-# 90 x 45 cells) 0.075 -> 0.098 s, so a cloud is split only for a grid of many cells.
-_PARALLEL_MIN_FACES = 100_000
-_PARALLEL_MIN_CELL_LAYERS = 5_000_000  # nx * ny * layers
-_PARALLEL_MIN_LAYERS = 16
-
-
 def _workers_for(requested: int | None, model: "LoadedModel", grid) -> int:
     """Processes for this job: `requested` (capped to what forking allows), or by its size."""
-    from gatekeeper.topology.parallel import usable_workers
+    from gatekeeper.topology.parallel import choose_workers
 
-    n = usable_workers(requested)
-    if requested is None:
-        big_mesh = model.is_mesh and len(model.faces) >= _PARALLEL_MIN_FACES
-        big_grid = grid.nx * grid.ny * grid.n_layers >= _PARALLEL_MIN_CELL_LAYERS
-        if grid.n_layers < _PARALLEL_MIN_LAYERS or not (big_mesh or big_grid):
-            return 1
-    return n
+    return choose_workers(requested, grid, faces=len(model.faces) if model.is_mesh else 0)
 
 
 def _make_source(model: "LoadedModel", resolution: Resolution, grid=None, *, parallel: bool = False):

@@ -286,7 +286,7 @@ def test_the_analysis_splits_only_jobs_big_enough_to_pay_for_the_forks(monkeypat
     import gatekeeper.analysis as analysis
     from gatekeeper.models.model import LoadedModel
 
-    monkeypatch.setattr(parallel, "usable_workers", lambda requested: 4 if requested is None else requested)
+    monkeypatch.setattr(parallel, "usable_workers", lambda requested: 4 if requested is None else requested)  # 4 cores, one thread
     grid = lambda nx, ny, layers: LayerGrid(0, 0, 0, 1.0, 1.0, 0.5, nx, ny, layers)  # noqa: E731
     cloud = LoadedModel(path="c.xyz", format="xyz", vertices=np.zeros((500_000, 3)), faces=None)
     mesh = LoadedModel(path="m.stl", format="stl", vertices=np.zeros((10, 3)), faces=np.zeros((200_000, 3), int))
@@ -340,3 +340,23 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
     except FileNotFoundError:
         return False
+
+
+@pytest.mark.parametrize("job", ["ring", "gap"])
+def test_a_gcode_job_in_two_processes_reports_what_one_process_does(job, tmp_path, monkeypatch):
+    from gatekeeper.analysis import analyze_file
+    from gatekeeper.gcode import synth
+    from gatekeeper.results import Resolution
+
+    outline = synth.ring(10, 5) if job == "ring" else synth.box(14, 10)
+    gap = None if job == "ring" else (12, 100.0 - 7.0, 100.0)  # an opening in the wall at layer 12
+    path = synth.write_gcode(synth.SliceJob(outline, height_mm=6.0, gap=gap), tmp_path / f"{job}.gcode")
+    forks = []
+    real = parallel.run_forked
+    monkeypatch.setattr(parallel, "run_forked", lambda work, n, progress=None: forks.append(n) or real(work, n, progress))
+    res = Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=0.1)
+    one, two = (analyze_file(path, resolution=res, workers=w).report for w in (1, 2))
+    assert forks == [2] and one.layers >= 16
+    drop = {"timings_s"}
+    assert one.model_dump(exclude=drop) == two.model_dump(exclude=drop)
+    assert one.filled.holes > 0 if job == "ring" else one.empty.watertight is False

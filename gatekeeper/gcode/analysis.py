@@ -142,6 +142,7 @@ def analyze_gcode(
     purge_allowance_mm: float | None = None,
     checks: bool | None = None,
     model_report: AnalysisReport | None = None,
+    workers: int | None = None,
 ):
     """Analyse the toolpaths of a G-code job (.gcode/.gco/.g/.bgcode) and judge them.
 
@@ -151,8 +152,9 @@ def analyze_gcode(
     resolution : Resolution
         The resolved CLI/printer/profile resolution; the G-code's own layer height and
         extrusion width override it (see `gcode_resolution`).
-    homology, persistence, progress
-        As in gatekeeper.analysis.analyze_model.
+    homology, persistence, progress, workers
+        As in gatekeeper.analysis.analyze_model (the toolpaths, built once, are shared with
+        the processes by fork).
     supports : bool or None
         True: every island is a warning (the user says it is supported). False or None
         (default; the CLI passes False when --supports is not given): decided from the
@@ -224,8 +226,10 @@ def analyze_gcode(
     grid = LayerGrid.covering(source.bounds_mm, res.xy_mm, res.layer_height_mm, res.overlap_mm)
     inside = source.inside_mask if source.has_inside else None
     t_topo = time.perf_counter()
+    from gatekeeper.topology.parallel import choose_workers
+
     topology = run_topology(source, grid, inside=inside, homology=homology, persistence=persistence,
-                            progress=progress)
+                            progress=progress, workers=choose_workers(workers, grid))
     t_analysis = time.perf_counter() - t_topo
 
     filled = _mark_supported(topology.filled, source, grid)
@@ -238,7 +242,9 @@ def analyze_gcode(
     preview = _preview_points(source)
     model = LoadedModel(path=str(path), format=fmt, vertices=preview, faces=None, notes=notes)
     info = ModelInfo(
-        path=str(path), format=fmt, points=int(source.points_yielded), vertices=None, faces=None,
+        # The main pass's points (the same however its layers were shared out; later passes'
+        # re-reads are not counted).
+        path=str(path), format=fmt, points=topology.points_read, vertices=None, faces=None,
         bounds_mm=_print_bounds(source),
         units="mm", up="z", densified=False, notes=notes,
     )

@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["plan_parts", "usable_workers", "run_forked", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
+__all__ = ["plan_parts", "usable_workers", "choose_workers", "run_forked", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
 
 MAX_WORKERS = 4  # a Raspberry Pi 4/5 has four cores; beyond that the merge and the fork dominate
 _COUNTER = struct.Struct("q")
@@ -48,6 +48,32 @@ def usable_workers(requested: int | None) -> int:
             cores = os.cpu_count() or 1
         return max(1, min(cores, MAX_WORKERS))
     return int(requested)
+
+
+# A split forks a process per part and merges the parts' graphs: some 20 ms, which a small job
+# never earns back. What a part saves is its share of building a mesh's sampling and
+# containment (grows with the triangles) and of the layer stream (grows with the crops' cells).
+# Measured on the dragon (benchmarks/bench_analysis.py): the mesh at the paper's 31 layers
+# (871k faces) 0.50 -> 0.26 s, the raw vertices there (437k points, 31 layers of 90 x 45
+# cells) 0.075 -> 0.098 s, so a job without many triangles is split only for a grid of many cells.
+MIN_FACES = 100_000
+MIN_CELL_LAYERS = 5_000_000  # nx * ny * layers
+MIN_LAYERS = 16
+
+
+def choose_workers(requested: int | None, grid, faces: int = 0) -> int:
+    """Processes for a job on `grid` (a LayerGrid) with `faces` mesh triangles (0: no mesh).
+
+    `requested` as given (1 where forking is unsafe, see usable_workers); None: one per core
+    for a job of at least MIN_LAYERS layers with MIN_FACES triangles or MIN_CELL_LAYERS
+    cells x layers, else 1.
+    """
+    n = usable_workers(requested)
+    if requested is None:
+        big = faces >= MIN_FACES or grid.nx * grid.ny * grid.n_layers >= MIN_CELL_LAYERS
+        if grid.n_layers < MIN_LAYERS or not big:
+            return 1
+    return n
 
 
 def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[tuple[int, int]]:

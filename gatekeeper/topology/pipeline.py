@@ -12,6 +12,11 @@ enclosed air. With a mesh (`inside` given) the solid is filled | inside, in the 
 Either way the solid is the shell's components merged through the air regions filled in
 (homology.fill_components), unless a region is only partly inside. A leaky print's openings
 are located by a last pass over the layers whose inside air reaches the outside.
+
+The first pass may be cut into runs of layers, one forked process each (`workers`, see
+parallel.py): each run starts from the layer below it, and the runs' node columns, band
+edges and air records are joined before the regions are solved, so the result is the one
+pass's.
 """
 
 from __future__ import annotations
@@ -675,6 +680,7 @@ def _first_pass(source, grid: LayerGrid, inside, homology: str, persistence: boo
         prev = cur
         if own:
             tick()
+
     def edges(graph: MapperGraph) -> list:  # layer 0 has no layer below: no edges
         return [e if e is not None else np.zeros((0, 2), np.int64) for e in graph.edges[first:stop]]
 
