@@ -43,10 +43,12 @@ class MeshParts:
         self.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self.xy_step_mm, self.z_step_mm, self.layers = float(xy_step_mm), float(z_step_mm), tuple(layers)
 
-    def source(self, faces: np.ndarray | None = None) -> MeshSource:
-        """The MeshSource of these faces (all of them by default)."""
-        return MeshSource(self.vertices, self.faces if faces is None else faces, xy_step_mm=self.xy_step_mm,
-                          z_step_mm=self.z_step_mm, layers=self.layers)
+    def source(self) -> MeshSource:
+        """The whole mesh's MeshSource."""
+        return self._source_of(self.vertices, self.faces)
+
+    def _source_of(self, vertices: np.ndarray, faces: np.ndarray) -> MeshSource:
+        return MeshSource(vertices, faces, xy_step_mm=self.xy_step_mm, z_step_mm=self.z_step_mm, layers=self.layers)
 
     def restricted(self, z_lo: float, z_hi: float) -> tuple[MeshSource, object]:
         """(source, inside_mask) answering every slab and containment height within [z_lo, z_hi).
@@ -55,8 +57,7 @@ class MeshParts:
         a cut inside the range can touch (one more at an exact boundary costs nothing).
         """
         vertices, faces = self._share(z_lo, z_hi)
-        return (MeshSource(vertices, faces, xy_step_mm=self.xy_step_mm, z_step_mm=self.z_step_mm, layers=self.layers),
-                MeshContainment(vertices, faces).inside_mask)
+        return self._source_of(vertices, faces), MeshContainment(vertices, faces).inside_mask
 
     def _share(self, z_lo: float, z_hi: float) -> tuple[np.ndarray, np.ndarray]:
         """The vertices (v', 3) and faces (f', 3) a z range needs, in ascending z.
@@ -69,12 +70,11 @@ class MeshParts:
         sort of 735k random lowest z took 83 ms, of ordered ones 3 ms) and their gathers, like
         every slab's and cut's later, read neighbouring memory.
         """
-        # np.compress and np.take(axis=0) select rows of an (n, 3) array 5-8x faster than
-        # boolean or fancy indexing does.
         # A triangle misses the range when all its corners lie below it or all above: a 2-bit
         # code per vertex (1 below, 2 above), one byte gathered per corner, and the corners'
         # codes and-ed (3 ms for the dragon; per-face lowest and highest z made once before
-        # forking cost 20 ms that no process shared).
+        # forking cost 20 ms that no process shared). np.compress and np.take(axis=0) select
+        # rows of an (n, 3) array 5-8x faster than boolean or fancy indexing does.
         z = self.vertices[:, 2]
         below, above = z < z_lo, z > z_hi
         code = np.take(below.view(np.uint8) | (above.view(np.uint8) << 1), self.faces)  # (f, 3)
