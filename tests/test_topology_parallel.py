@@ -23,9 +23,10 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork (
 # -- planning and forking ---------------------------------------------------------------------
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(0, 100), min_size=1, max_size=300), st.integers(1, 6), st.integers(1, 20))
-def test_plans_cover_every_layer_once_in_parts_of_at_least_min_layers(weights, n_parts, min_layers):
-    plan = plan_parts(np.array(weights), n_parts, min_layers)
+@given(st.lists(st.floats(0, 100), min_size=1, max_size=300), st.integers(1, 6), st.integers(1, 20),
+       st.integers(0, 2))
+def test_plans_cover_every_layer_once_in_parts_of_at_least_min_layers(weights, n_parts, min_layers, seed):
+    plan = plan_parts(np.array(weights), n_parts, min_layers, seed)
     assert plan[0][0] == 0 and plan[-1][1] == len(weights)
     assert all(a < b for a, b in plan)
     assert all(plan[k][1] == plan[k + 1][0] for k in range(len(plan) - 1))
@@ -113,7 +114,7 @@ def _same(a, b):
 def _cut_at(monkeypatch, cuts):
     """Make the next split runs cut the layers at `cuts` (and nowhere else)."""
     monkeypatch.setattr(parallel, "plan_parts",
-                        lambda weights, n, min_layers=8: [(a, b) for a, b in zip([0] + cuts, cuts + [len(weights)])])
+                        lambda weights, n, min_layers=8, seed=0: [(a, b) for a, b in zip([0] + cuts, cuts + [len(weights)])])
 
 
 def _thick_block_on_a_stalk():
@@ -360,3 +361,12 @@ def test_a_gcode_job_in_two_processes_reports_what_one_process_does(job, tmp_pat
     drop = {"timings_s"}
     assert one.model_dump(exclude=drop) == two.model_dump(exclude=drop)
     assert one.filled.holes > 0 if job == "ring" else one.empty.watertight is False
+
+
+def test_plans_count_each_later_parts_seed_layers_in_its_cost():
+    weights = np.ones(31)  # the paper's 31 layers, even
+    (a, b), (c, d) = plan_parts(weights, 2, min_layers=1, seed=1)
+    parent, child = weights[a:b].sum(), weights[c - 1:d].sum()  # the child recomputes layer c - 1
+    assert abs(parent - parallel._PARENT_SHARE * (parent + child) / 2) <= 1
+    (_, b0), _ = plan_parts(weights, 2, min_layers=1, seed=0)
+    assert b >= b0  # the seed moves work to this process's part, never away from it

@@ -76,7 +76,7 @@ def choose_workers(requested: int | None, grid, faces: int = 0) -> int:
     return n
 
 
-def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[tuple[int, int]]:
+def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8, seed: int = 0) -> list[tuple[int, int]]:
     """Cut layers 0..L-1 into at most n_parts contiguous [first, stop) runs of about equal weight.
 
     Parameters
@@ -87,6 +87,10 @@ def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[t
     min_layers : int
         No part is shorter than this (fewer parts instead): each part but the first
         recomputes the layer(s) below it, and a process costs a fork and a merge.
+    seed : int
+        Layers below its first that each part but the first recomputes: counted in its cost
+        as that many layers of mean weight (at the paper's 31 layers of 3.3 mm, one seed
+        layer is 3 % of the dragon).
 
     Returns
     -------
@@ -112,8 +116,10 @@ def plan_parts(weights: np.ndarray, n_parts: int, min_layers: int = 8) -> list[t
     # The first part is this process's own, which also forks, collects and merges the others:
     # it gets _PARENT_SHARE of an equal share (measured on the dragon: the parent's part ended
     # ~0.1 s after the child's with equal weights).
-    first_share = _PARENT_SHARE / n_parts
-    targets = total * (first_share + np.arange(n_parts - 1) * (1 - first_share) / (n_parts - 1))
+    seeds = seed * total / n_layers  # what each later part's seed layers cost it
+    first = _PARENT_SHARE * (total + (n_parts - 1) * seeds) / n_parts  # this process's part
+    rest = (total + (n_parts - 1) * seeds - first) / (n_parts - 1) - seeds  # each other's own layers
+    targets = first + np.arange(n_parts - 1) * rest
     reach = np.searchsorted(cumulative, targets, side="left")  # first layer whose running weight >= target
     below = np.where(reach > 0, cumulative[np.maximum(reach - 1, 0)], 0.0)  # weight below a cut at `reach`
     cuts = np.where(targets - below <= cumulative[reach] - targets, reach, reach + 1)

@@ -608,7 +608,7 @@ def _first_pass_parts(source, grid: LayerGrid, inside, homology, persistence, pr
 
         weigh = getattr(parts if parts is not None else source, "layer_weights", None)
         weights = np.asarray(weigh(grid), dtype=np.float64) if weigh is not None else np.ones(n)
-        plan = plan_parts(weights, workers)
+        plan = plan_parts(weights, workers, seed=_seed_layers(n, inside is not None))
 
     def work(k: int, tick: Callable[[], None]) -> _Pass:
         first, stop = plan[k]
