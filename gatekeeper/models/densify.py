@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-__all__ = ["MeshSource", "edge_steps"]
+__all__ = ["MeshSource", "edge_steps", "vertex_bounds"]
 
 _CHUNK_POINTS = 4_000_000  # samples made per batch of triangles: bounds the temporaries (~100 MB)
 
@@ -141,9 +141,7 @@ class MeshSource:
         order = np.argsort(vertices[:, 2])  # any order among equal z will do
         self._vertices = vertices[order]  # (v, 3) ascending z, for the vertices of a slab
         self._vz = self._vertices[:, 2]
-        # Per-column reductions: numpy's axis=0 reduction over an (n, 3) array is several times slower.
-        self.bounds_mm = (np.array([[vertices[:, a].min() for a in range(3)], [vertices[:, a].max() for a in range(3)]])
-                          if len(vertices) else np.zeros((2, 3)))
+        self.bounds_mm = vertex_bounds(vertices)
         if self._layers is not None:
             steps, faces = self._init_layered(vertices, faces)
         else:
@@ -784,6 +782,16 @@ def _cell_index(coordinate: np.ndarray, origin: float, cell_mm: float, cells: in
     np.multiply(offset, 1.0 / cell_mm, out=offset)  # in place: one temporary, not two
     np.clip(offset, 0, cells - 1, out=offset)
     return offset.astype(np.int32)
+
+
+def vertex_bounds(vertices: np.ndarray) -> np.ndarray:
+    """[[xmin, ymin, zmin], [xmax, ymax, zmax]] of (v, 3) vertices, shape (2, 3) mm; zeros when empty.
+
+    Per-column reductions: numpy's axis=0 reduction over an (n, 3) array is several times slower.
+    """
+    if not len(vertices):
+        return np.zeros((2, 3))
+    return np.array([[vertices[:, a].min() for a in range(3)], [vertices[:, a].max() for a in range(3)]])
 
 
 def _xy_length(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:

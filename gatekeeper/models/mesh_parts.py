@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from gatekeeper.models.containment import MeshContainment
-from gatekeeper.models.densify import MeshSource
+from gatekeeper.models.densify import MeshSource, vertex_bounds
 
 __all__ = ["MeshParts", "LazyMeshSource", "LazyContainment"]
 
@@ -126,9 +126,7 @@ class LazyMeshSource:
     def __init__(self, parts: MeshParts):
         self._parts = parts
         self._source: MeshSource | None = None
-        v = parts.vertices
-        self.bounds_mm = (np.array([[v[:, a].min() for a in range(3)], [v[:, a].max() for a in range(3)]])
-                          if len(v) else np.zeros((2, 3)))
+        self.bounds_mm = vertex_bounds(parts.vertices)
 
     @property
     def built(self) -> bool:
