@@ -299,21 +299,6 @@ def _write_reports(outcome, request: JudgeRequest, warnings: list[str]) -> dict[
 # on the child's stdin (requests) and a dedicated pipe (results); stdout stays free for logs.
 
 
-def _die_with_parent() -> None:
-    """PR_SET_PDEATHSIG: the kernel kills this process when the thread that started it ends.
-
-    The daemon starts its worker from the main loop, which lives as long as the process, so
-    this is "when the daemon dies", kill -9 included.
-    """
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _read_message(fd: int):
     import pickle
 
@@ -366,7 +351,11 @@ def _warm_imports() -> None:
 
 def worker_main(parent_pid: int, request_fd: int, result_fd: int) -> None:
     """The child's loop: read a JudgeRequest, write its JudgeResult, until EOF or None."""
-    _die_with_parent()
+    from gatekeeper.topology.parallel import die_with_parent
+
+    # The daemon starts its worker from the main loop, which lives as long as the process, so
+    # this is "when the daemon dies", kill -9 included.
+    die_with_parent()
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
         return
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the daemon's to handle

@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["plan_parts", "usable_workers", "choose_workers", "run_forked", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
+__all__ = ["plan_parts", "usable_workers", "choose_workers", "run_forked", "die_with_parent", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
 
 MAX_WORKERS = 4  # a Raspberry Pi 4/5 has four cores; beyond that the merge and the fork dominate
 _COUNTER = struct.Struct("q")
@@ -241,7 +241,7 @@ def unpack_ragged(packed: tuple) -> list:
 def _child(work, k: int, tick, write_fd: int) -> None:
     code = 0
     try:
-        _die_with_parent()
+        die_with_parent()
         try:
             message = ("ok", work(k, tick))
         except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
@@ -301,8 +301,9 @@ def _trim_heap() -> None:
         pass
 
 
-def _die_with_parent() -> None:
-    """PR_SET_PDEATHSIG (Linux): the kernel kills this process when its parent dies."""
+def die_with_parent() -> None:
+    """PR_SET_PDEATHSIG (Linux): the kernel kills this process when the thread that forked or
+    started it ends (for a process started from the main thread: when its parent dies)."""
     try:
         import ctypes
 
