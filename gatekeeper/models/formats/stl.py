@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from gatekeeper.errors import ModelError
@@ -14,11 +16,14 @@ _RECORD = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attri
 
 
 def parse_stl(data: bytes) -> RawMesh:
-    """Parse an STL file's bytes; binary or ASCII is decided by the size, not the header.
+    """Parse an STL file's bytes; binary or ASCII is decided by the content, not the header word.
 
     Many binary STLs start their 80-byte header with "solid" (SolidWorks, some Thingiverse
-    exports), so the header word decides nothing: a file whose size is exactly
-    84 + 50 * (facet count at byte 80) is binary; otherwise it must read as ASCII text.
+    exports), and a few ASCII files happen to have a binary STL's size, so neither the word
+    nor the size decides alone: text (no control bytes) with STL keywords up to its last
+    ``endsolid`` is ASCII; otherwise a file whose size is 84 + 50 * (facet count at byte 80)
+    is binary. Keywords are matched in any case (``SOLID``, ``FACET NORMAL``, as numpy-stl
+    and some CAD exporters write); bytes after the last ``endsolid`` are ignored with a note.
 
     Raises
     ------
@@ -28,15 +33,17 @@ def parse_stl(data: bytes) -> RawMesh:
     """
     if not data:
         raise ModelError("empty file")
-    if len(data) >= _HEADER_BYTES + 4:
-        n_facets = int(np.frombuffer(data, "<u4", count=1, offset=_HEADER_BYTES)[0])
-        if len(data) == _HEADER_BYTES + 4 + 50 * n_facets:
-            return _binary(data, n_facets)
-    if _looks_ascii(data):
-        return _ascii(data)
-    if len(data) < _HEADER_BYTES + 4:
-        raise ModelError(f"not an STL file: {len(data)} bytes is shorter than a binary STL header and not ASCII STL")
+    n_facets = int(np.frombuffer(data, "<u4", count=1, offset=_HEADER_BYTES)[0]) if len(data) >= 84 else -1
     expected = _HEADER_BYTES + 4 + 50 * n_facets
+    text_end = _ascii_end(data)
+    # A header saying "solid ... vertex ... endsolid" is text too: then the records after it
+    # (exactly as many bytes as its facet count) make it binary, not trailing garbage.
+    if text_end is not None and not (len(data) == expected and data[text_end:].strip()):
+        return _ascii(data, text_end)
+    if n_facets < 0:
+        raise ModelError(f"not an STL file: {len(data)} bytes is shorter than a binary STL header and not ASCII STL")
+    if len(data) == expected:
+        return _binary(data, n_facets)
     if len(data) < expected:
         held = (len(data) - _HEADER_BYTES - 4) // 50
         raise ModelError(f"truncated binary STL: header says {n_facets} facets ({expected} bytes), file holds {held} ({len(data)} bytes)")
@@ -48,13 +55,30 @@ def parse_stl(data: bytes) -> RawMesh:
     return mesh
 
 
-def _looks_ascii(data: bytes) -> bool:
-    head = data[:1024].lstrip()
-    if not head[:5].lower() == b"solid":
-        return False
-    # A binary file whose header says "solid" has NUL or high bytes in its records.
-    sample = data[:65536]
-    return b"\x00" not in sample and (b"facet" in sample or b"endsolid" in sample)
+_ENDSOLID = re.compile(rb"endsolid[^\n\r]*", re.IGNORECASE)
+_TAIL_SEARCH = 1 << 20  # the last endsolid is looked for in the last MiB first
+
+
+def _ascii_end(data: bytes) -> int | None:
+    """Where the ASCII STL text ends (after its last endsolid line), or None when it is not ASCII STL.
+
+    ASCII means: it starts with "solid" or "facet" (any case) and holds no control byte (NUL, 0x01-0x08, 0x0e-0x1f) before that end. A binary STL's
+    records always hold such bytes (a facet count, float exponents near 0, attribute words).
+    """
+    head = data[:1024].lstrip()[:5].lower()
+    if head not in (b"solid", b"facet"):
+        return None
+    start = max(len(data) - _TAIL_SEARCH, 0)
+    last = None
+    for start in (start, 0) if start else (0,):
+        for last in _ENDSOLID.finditer(data, start):
+            pass
+        if last is not None:
+            break
+    end = last.end() if last is not None else len(data)
+    u = np.frombuffer(data, dtype=np.uint8, count=end)
+    control = (u < 9) | ((u > 13) & (u < 32))
+    return None if control.any() else end
 
 
 def _binary(data: bytes, n_facets: int) -> RawMesh:
@@ -66,9 +90,13 @@ def _binary(data: bytes, n_facets: int) -> RawMesh:
     return RawMesh(vertices, faces, "stl-binary")
 
 
-def _ascii(data: bytes) -> RawMesh:
+def _ascii(data: bytes, end: int) -> RawMesh:
+    trailing = len(data[end:].strip())
+    data = data[:end]
+    if not data.islower():  # SOLID / FACET NORMAL / VERTEX: the keywords are case-insensitive
+        data = data.lower()
     vertices = _vertex_rows(data)  # (3f, 3)
-    loops = data.count(b"outer loop") + data.count(b"outer\tloop")
+    loops = len(re.findall(rb"outer[ \t]+loop", data))
     if len(vertices) == 0:
         raise ModelError("ASCII STL without a single facet: no triangles")
     if len(vertices) != 3 * loops and not (loops == 0 and len(vertices) % 3 == 0):
@@ -83,6 +111,8 @@ def _ascii(data: bytes) -> RawMesh:
     mesh = RawMesh(vertices, np.arange(3 * n, dtype=np.int64).reshape(n, 3), "stl-ascii")
     if solids > 1:
         mesh.notes.append(f"{solids} solids merged into one mesh")
+    if trailing:
+        mesh.notes.append(f"warning: ignored {trailing} bytes of trailing data after the last endsolid")
     return mesh
 
 
