@@ -148,7 +148,7 @@ def analyze_model(
     placed = _place_on_bed(model, points_only=points_only)
     bounds = _bounds(placed.vertices)  # (2, 3) mm, min corner at the origin
 
-    problems = extent_problems(bounds, resolution)
+    problems = extent_problems(bounds, resolution) + _flat_problems(placed)
     if problems:  # held before any grid is allocated: nothing below is worth computing
         report = _held_report(placed, resolution, bounds, problems, homology, time.perf_counter() - t_start)
         return AnalysisOutcome(report=report, topology=None, model=placed, source=None)
@@ -294,6 +294,8 @@ def default_verdict(report: AnalysisReport, *, supports: bool = False) -> Verdic
     """
     reasons: list[str] = list(extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution))
     warnings: list[str] = []
+    if report.layers == 0 and report.verdict.decision == "hold":  # held before the analysis (size, flat)
+        reasons += [r for r in report.verdict.reasons if r not in reasons]
     if report.layers == 0 and reasons:  # held before the analysis: nothing else is known
         return Verdict(decision="hold", reasons=reasons)
 
@@ -400,6 +402,14 @@ def _place_on_bed(model: "LoadedModel", *, points_only: bool) -> "LoadedModel":
         notes.append("analysed as a bare point cloud of its vertices (--points-only): no densification, "
                      "no mesh inside, no manifold3d reference")
     return dataclasses.replace(model, vertices=placed, faces=faces, notes=notes)
+
+
+def _flat_problems(model: "LoadedModel") -> list[str]:
+    """[the flat reason] when the placed model has nothing to print (models.flatness), else []."""
+    from gatekeeper.models.flatness import flat_problem
+
+    problem = flat_problem(model.vertices, model.faces)
+    return [problem] if problem else []
 
 
 def _check_grid_size(bounds_mm: np.ndarray, resolution: Resolution, path: str | None) -> None:
@@ -530,7 +540,7 @@ def _held_report(model: "LoadedModel", resolution: Resolution, bounds: np.ndarra
         solid=None,
         empty=EmptySpace(regions=0, enclosed_regions=0, watertight=None,
                          inside_method="mesh" if model.is_mesh else "point-cloud"),
-        reference=ReferenceCheck(applicable=model.is_mesh, status="not run: the model does not fit"),
+        reference=ReferenceCheck(applicable=model.is_mesh, status="not run: held before the analysis"),
         verdict=Verdict(decision="hold", reasons=problems),
         timings_s=Timings(total=elapsed),
     )

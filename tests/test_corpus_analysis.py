@@ -39,6 +39,21 @@ def _holes_per_node(graph) -> dict:
     return {node: int(data["holes"]) for node, data in graph.nodes(data=True)}
 
 
+def _topology(model, res, homology):
+    """The topology of the model, also for one held as flat (its layer still has holes to count)."""
+    outcome = analyze_model(model, res, homology=homology)
+    if outcome.topology is not None:
+        return outcome.topology
+    from gatekeeper.analysis import _make_source
+    from gatekeeper.topology.pipeline import LayerGrid, run_topology
+
+    placed = outcome.model
+    grid = LayerGrid.covering(np.stack([placed.vertices.min(axis=0), placed.vertices.max(axis=0)]),
+                              res.xy_mm, res.layer_height_mm, res.overlap_mm)
+    source, inside, _, _ = _make_source(placed, res, grid)
+    return run_topology(source, grid, inside=inside, homology=homology)
+
+
 def test_broken_files_exit_2_with_one_line_naming_the_file(corpus_dir, corpus_manifest, capsys):
     broken = [row for row in corpus_manifest if _is_broken(row)]
     assert len(broken) >= 5
@@ -88,8 +103,7 @@ def test_ripser_and_euler_give_identical_holes_on_every_model(corpus_dir, corpus
         scaled = dataclasses.replace(model, vertices=model.vertices * (CELLS_ACROSS / size))
         res = Resolution(layer_height_mm=1.0, xy_mm=1.0, overlap_mm=0.5)
         try:
-            fast = analyze_model(scaled, res, homology="euler").topology
-            slow = analyze_model(scaled, res, homology="ripser").topology
+            fast, slow = (_topology(scaled, res, homology) for homology in ("euler", "ripser"))
         except Exception as exc:  # noqa: BLE001 - collected with the file's name, reported below
             problems.append(f"{row['file']}: {type(exc).__name__}: {exc}")
             continue

@@ -244,6 +244,8 @@ def _verdict(outcome, model_path: Path, request: JudgeRequest):
     from gatekeeper.analysis import default_verdict, extent_problems
 
     report = outcome.report
+    if report.layers == 0 and report.verdict.decision == "hold":
+        return report.verdict  # held before the analysis (size, flat): the rules have nothing to measure
     configured = [Path(p) for p in request.rules]
     if not configured and default_rules_path() is not None:
         configured = [default_rules_path()]
@@ -255,9 +257,6 @@ def _verdict(outcome, model_path: Path, request: JudgeRequest):
     size = extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution)
     if size:
         verdict = verdict.model_copy(update={"decision": "hold", "reasons": size + verdict.reasons})
-    if report.layers == 0 and report.verdict.decision == "hold":  # held before the analysis ran
-        extra = [r for r in report.verdict.reasons if r not in verdict.reasons]
-        verdict = verdict.model_copy(update={"decision": "hold", "reasons": verdict.reasons + extra})
     return verdict
 
 
