@@ -19,6 +19,7 @@ from gatekeeper.profile import PrinterProfile, resolve_resolution
 MK4 = PrinterProfile(name="test-mk4", display_name="Test MK4", technology="fdm", firmware="prusa",
                      layer_height_mm=0.2, xy_mm=0.4, nozzle_diameter_mm=0.4, build_volume_mm=[250, 210, 220],
                      max_hotend_c=290, max_bed_c=120, printer_model="MK4")
+LINE_CHECKS = {"gcode.framing", "gcode.line_length", "gcode.placeholders"}  # printer-independent, like the next two
 
 
 def _job(tmp_path, name, **kw):
@@ -33,7 +34,7 @@ def test_a_good_job_passes_every_check(tmp_path):
     results = check_gcode(_job(tmp_path, "ok"), profile=MK4)
     assert {r.name for r in results} == {"gcode.build_volume", "gcode.hotend_temperature", "gcode.bed_temperature",
                                          "gcode.printer_model", "gcode.nozzle", "gcode.forbidden_commands",
-                                         "gcode.complete"}
+                                         "gcode.complete", *LINE_CHECKS}
     assert all(r.passed for r in results), hold_reasons(results)
 
 
@@ -269,7 +270,7 @@ def test_checks_run_without_a_profile_and_with_the_resolutions_profile(tmp_path,
     assert analyze_gcode(path, resolution=resolve_resolution()).report.verdict.rules == []  # not asked for
     rep = analyze_gcode(path, resolution=resolve_resolution(), checks=True).report
     names = {r.name for r in rep.verdict.rules}
-    assert names == {"gcode.forbidden_commands", "gcode.complete"}  # no printer: no volume/temperature limits
+    assert names == {"gcode.forbidden_commands", "gcode.complete", *LINE_CHECKS}  # no printer: no volume/temperature limits
     assert rep.verdict.decision == "hold" and "M997 starts a firmware update" in rep.verdict.reasons[0]
     (tmp_path / "profiles").mkdir()
     (tmp_path / "profiles" / "tiny.toml").write_text(

@@ -4,8 +4,10 @@ Each check is one RuleResult (gatekeeper.results): the build volume (every move,
 allowance for purge lines outside the bed), hotend and bed temperatures against the
 profile's limits, the printer model and nozzle the G-code was sliced for (Prusa's M862.3 /
 M862.1 lines and the slicer settings) against the printer, commands that change the
-printer's configuration or firmware (refused unless allowed), and completeness (a file cut
-off in transfer has no end sequence, or a last line cut in the middle).
+printer's configuration or firmware (refused unless allowed; read as the firmware reads a command
+word, gcode/words.py), completeness (a file cut off in transfer has no end sequence, or a last
+line cut in the middle), and command lines the printer would not read as judged (framing bytes,
+over-long lines, unsubstituted slicer placeholders: gcode/linescan.py).
 
 The checks ride on the same streaming pass as the toolpath analysis (`GcodeChecker.feed` per
 MoveBlock), or run alone with `check_gcode`.
@@ -39,6 +41,8 @@ FORBIDDEN_COMMANDS = {
     "M206": "changes the home offsets (calibration)",
     "M303": "runs a PID autotune",
     "M112": "is an emergency stop (halts the printer until it is reset)",
+    "SAVE_CONFIG": "writes Klipper's configuration file and restarts it",
+    "PRUSA": "is a Prusa firmware service command (PRUSA FR resets the printer to factory settings)",
 }
 DEFAULT_PURGE_ALLOWANCE_MM = 10.0  # Prusa's purge line runs a few mm in front of the bed (y < 0)
 Z_FLOOR_MM = -0.05  # below the bed: a crash, whatever the allowance; a hair of float noise is fine
@@ -128,7 +132,8 @@ class GcodeChecker:
             printer.append(self._volume_result())
         if self.profile is not None:
             printer += [*self._temperature_results(commands), self._model_result(commands), self._nozzle_result(commands)]
-        return printer + [self._forbidden_result(commands), self._complete_result(parser, commands)]
+        return printer + [self._forbidden_result(commands), self._complete_result(parser, commands),
+                          *self._line_results(parser.line_scan)]
 
     # -- the checks -------------------------------------------------------------------------------
 
@@ -234,6 +239,31 @@ class GcodeChecker:
         return RuleResult(name="gcode.forbidden_commands", severity="hold", measured=", ".join(codes),
                           expected=expected, passed=False, sentence=sentence)
 
+    def _line_results(self, scan) -> list[RuleResult]:
+        """Framing, length and placeholders: lines the printer would not read as they were judged."""
+        limit = scan.max_length
+        kinds = (
+            ("gcode.framing", scan.framing, "every command line can go on the wire as one line",
+             lambda line, why: f"line {line} holds {why}; the firmware would not read it as judged",
+             "no command line breaks the line framing"),
+            ("gcode.line_length", scan.long, f"command lines of at most {limit} characters",
+             lambda line, n: f"line {line} is {n} characters long; the firmware's command buffer takes at most {limit}",
+             f"every command line fits the firmware's buffer ({limit} characters)"),
+            ("gcode.placeholders", scan.placeholders, "no unsubstituted slicer placeholder",
+             lambda line, text: f"line {line} holds the slicer placeholder '{text[:40]}', never substituted",
+             "no unsubstituted slicer placeholder in a command line"),
+        )
+        out = []
+        for name, found, expected, say, fine in kinds:
+            if not found.count:
+                out.append(RuleResult(name=name, severity="hold", measured=0, expected=expected, passed=True,
+                                      sentence=fine))
+                continue
+            sentence = say(*found.first[0]) + (f" ({found.count} such lines)" if found.count > 1 else "")
+            out.append(RuleResult(name=name, severity="hold", measured=found.count, expected=expected, passed=False,
+                                  sentence=sentence))
+        return out
+
     def _complete_result(self, parser, commands) -> RuleResult:
         summary = parser.summary
         expected = "a complete file: an end sequence and a last line that ends"
@@ -298,7 +328,7 @@ def check_gcode(path: str | os.PathLike, *, profile, printer_info=None, allow: I
     -------
     list of RuleResult
         build_volume, hotend_temperature, bed_temperature, printer_model, nozzle,
-        forbidden_commands, complete; `severity` "hold" for each, `passed` False where the
+        forbidden_commands, complete, framing, line_length, placeholders; `severity` "hold" for each, `passed` False where the
         job must be held (see `hold_reasons`).
 
     Raises

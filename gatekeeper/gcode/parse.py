@@ -32,6 +32,8 @@ import numpy as np
 
 from gatekeeper.errors import GcodeError
 from gatekeeper.gcode.bgcode import open_gcode_file
+from gatekeeper.gcode.linescan import LineScan
+from gatekeeper.gcode.words import other_readings, read_word
 
 __all__ = [
     "Move",
@@ -267,7 +269,10 @@ class GcodeParser:
     features : list of str
         `;TYPE:` names in order of appearance; MoveBlock.feature indexes it (0 = "").
     commands : list of Command
-        Non-motion commands, in order (filled as blocks are produced; they are few).
+        Non-motion commands, in order (filled as blocks are produced; they are few), each
+        under every code a firmware may read for its line (gcode/words.py).
+    line_scan : LineScan
+        Lines that break the framing, are too long, or hold slicer placeholders.
     summary : ParseSummary
     """
 
@@ -283,6 +288,7 @@ class GcodeParser:
         self._feature_ids: dict[str, int] = {"": 0}
         self.commands: list[Command] = []
         self.summary = ParseSummary()
+        self.line_scan = LineScan()  # lines the printer would not read as judged (gcode/linescan.py)
         # modal state, carried across chunks
         self._pos = np.zeros(3)  # machine position, mm
         self._offset = np.zeros(3)  # machine - logical (G92 on X/Y/Z)
@@ -301,14 +307,16 @@ class GcodeParser:
         """Yield one MoveBlock per chunk of the file (possibly empty blocks are skipped)."""
         line0 = 0
         rest = b""
+        pending: list[bytes] = []  # chunks of one line longer than a chunk, joined once it ends
         last_chunk_tail = b""
         for data in open_gcode_chunks(self.path, self.chunk_bytes):
             self.summary.bytes += len(data)
-            buf = rest + data
-            cut = buf.rfind(b"\n")
-            if cut < 0:
-                rest = buf
+            if b"\n" not in data:
+                pending.append(data)  # (concatenating here made one long line cost O(length^2))
                 continue
+            buf = b"".join([rest, *pending, data])
+            pending.clear()
+            cut = buf.rfind(b"\n")
             rest = buf[cut + 1 :]
             chunk = buf[: cut + 1]
             last_chunk_tail = chunk[-4096:]
@@ -316,6 +324,7 @@ class GcodeParser:
             line0 += chunk.count(b"\n")
             if len(block):
                 yield block
+        rest = b"".join([rest, *pending])
         if rest:
             # a last line without a newline: parsed, and remembered for the truncation check
             self.summary.ends_with_newline = False
@@ -347,6 +356,7 @@ class GcodeParser:
         starts[0] = 0
         starts[1:] = nl[:-1] + 1
         code_end = nl
+        self.line_scan.scan(code, starts, code_end, line0)
         padded = np.concatenate([a, np.zeros(3, np.uint8)])
         b0, b1, b2 = padded[starts], padded[starts + 1], padded[starts + 2]
         fast = np.zeros(n_lines, bool)
@@ -356,6 +366,9 @@ class GcodeParser:
             if code.translate(None, _FAST_BYTES):  # some byte a fast line cannot hold ('*', quotes...)
                 bad = np.flatnonzero(np.frombuffer(code.translate(_NOT_FAST_TO_1), np.uint8))
                 fast[np.searchsorted(starts, bad, side="right") - 1] = False
+            if b"PRUSA" in code:  # Prusa runs "PRUSA ..." found anywhere, even in a G1 line (words.py)
+                at = np.fromiter((m.start() for m in re.finditer(b"PRUSA", code)), np.int64)
+                fast[np.searchsorted(starts, at, side="right") - 1] = False
         self.summary.fast_lines += int(fast.sum())
         slow_idx = np.flatnonzero(~fast & (code_end > starts))
         rec_line, rec_kind, rec_vals = self._slow_records(code, starts, code_end, slow_idx, line0)
@@ -436,16 +449,14 @@ class GcodeParser:
             raw = buf[starts[i] : code_end[i]].decode("ascii", "replace").strip()
             if not raw:
                 continue
-            if raw[:1] in ("N", "n"):  # line number and checksum: "N12 G1 X3*45"
-                raw = re.sub(r"^[Nn]\s*\d+\s*", "", raw)
-            raw = raw.split("*", 1)[0].strip()
-            if not raw:
+            # the command word as the firmware reads it ("N12 m0104 S215*93" is M104 S215), and
+            # what other firmware builds would run instead: every reading is a Command for the checks
+            word = read_word(raw)
+            for other in other_readings(raw, word):
+                self.commands.append(Command(line0 + i + 1, other.code, other.args))
+            if word is None:
                 continue
-            m = re.match(r"([A-Za-z])\s*(\d+(?:\.\d+)?)", raw)
-            if not m:
-                continue
-            code = m.group(1).upper() + m.group(2)
-            args = raw[m.end() :].strip()
+            code, args = word.code, word.args
             kind = _SLOW_KINDS.get(code)
             if kind is None and code[0] == "G" and "." not in code and int(code[1:]) <= 3:
                 kind = (MOVE, MOVE, ARC_CW, ARC_CCW)[int(code[1:])]
@@ -455,10 +466,10 @@ class GcodeParser:
             if kind in (HOME, SET_POS, FW_RETRACT, FW_UNRETRACT):
                 self.commands.append(Command(line0 + i + 1, code, args))
             vals = [math.nan] * len(_AXES)
-            letters = ""
+            letters = set()  # a set: "letters += letter" made a long line quadratic
             for wm in _WORD_RE.finditer(args):
                 letter = wm.group(1).upper()
-                letters += letter
+                letters.add(letter)
                 if wm.group(2) is not None and letter in _COL:
                     vals[_COL[letter]] = float(wm.group(2))
             if kind == HOME and not any(c in letters for c in "XYZ"):

@@ -162,16 +162,19 @@ def read_gcode_program(path: Path | str, *, max_length: int | None = None) -> tu
     ``file_lines[k - 1]``: what a person opens in an editor when told where a print stopped.
 
     The whole file is checked before anything is sent, so a bad line never leaves a job half
-    printed: a line that is not ASCII or is longer than the firmware's limit raises.
+    printed: a line that is not ASCII, breaks the framing (gcode/words.framing_problem) or is
+    longer than the firmware's limit raises.
 
     Raises
     ------
     GcodeError
-        "path: line N: ..." when the file cannot be read, a line is not ASCII or is too long.
+        "path: line N: ..." when the file cannot be read, or a line is not ASCII, breaks the
+        framing or is too long.
     """
-    from gatekeeper.printer.protocol import MAX_LINE_LENGTH, strip_comment
+    from gatekeeper.gcode.words import MAX_COMMAND_LENGTH, framing_problem
+    from gatekeeper.printer.protocol import strip_comment
 
-    limit = MAX_LINE_LENGTH - 16 if max_length is None else max_length  # room for "N123456 " and "*255"
+    limit = MAX_COMMAND_LENGTH if max_length is None else max_length
     commands: list[str] = []
     file_lines: list[int] = []
     try:
@@ -186,6 +189,9 @@ def read_gcode_program(path: Path | str, *, max_length: int | None = None) -> tu
                 command = strip_comment(text)
                 if not command:
                     continue
+                why = framing_problem(command.rstrip("\r\n"))
+                if why is not None:  # held at analysis too (gcode.framing); never half-streamed
+                    raise GcodeError(f"line {number}: {why}", str(path))
                 if len(command) > limit:
                     raise GcodeError(f"line {number}: {len(command)} characters, the firmware takes at most {limit}",
                                      str(path))

@@ -55,6 +55,7 @@ from pathlib import Path
 import serial
 
 from gatekeeper.errors import PrinterError
+from gatekeeper.gcode.words import read_word
 from gatekeeper.printer import protocol
 from gatekeeper.printer.protocol import (
     Action,
@@ -698,8 +699,8 @@ class PrinterLink:
     def _timeout_for(self, command: str, override: float | None) -> float:
         if override is not None:
             return float(override)
-        word = command.split(None, 1)[0].upper() if command.strip() else ""
-        return self.long_timeout_s if word in LONG_COMMANDS else self.timeout_s
+        word = read_word(command)
+        return self.long_timeout_s if word is not None and word.code in LONG_COMMANDS else self.timeout_s
 
     def _drive(self, commands: Iterator[str], *, collect: list[str] | None, timeout_s: float | None,
                total: int | None, progress, cancel: threading.Event | None, verify: bool) -> StreamResult:

@@ -36,6 +36,7 @@ from operator import xor
 from typing import Iterable, Iterator, Union
 
 from gatekeeper.errors import GcodeError
+from gatekeeper.gcode.words import MAX_CMD_SIZE
 
 __all__ = [
     "MAX_LINE_LENGTH",
@@ -68,7 +69,7 @@ __all__ = [
 
 # Marlin's MAX_CMD_SIZE: the input buffer of one command, including its terminating NUL, so a
 # line may hold at most MAX_LINE_LENGTH - 1 bytes before its newline (Prusa firmware: the same).
-MAX_LINE_LENGTH = 96
+MAX_LINE_LENGTH = MAX_CMD_SIZE
 
 # ---------------------------------------------------------------------------------------------
 # Reply texts, exactly as the firmware prints them (Marlin 2 language.h / Prusa messages).

@@ -42,6 +42,7 @@ import tty
 from pathlib import Path
 from typing import Callable
 
+from gatekeeper.gcode.words import klipper_command
 from gatekeeper.printer import protocol as p
 from gatekeeper.printer.protocol import line_error_replies, parse_host_line
 from gatekeeper.printer.sim.clock import SimClock
@@ -438,7 +439,7 @@ class VirtualPrinter:
         command = _KLIPPER_CHECKSUM.sub("", command).strip()
         if not command:
             return
-        code = command.split()[0].upper()
+        code = klipper_command(command)
         if code in ("M110", "M112", "M115"):
             self.execute(command)
         elif code == "M105":
@@ -478,6 +479,8 @@ class VirtualPrinter:
         if not from_sd:
             self.executed.append(command)
         handler = None
+        if params is not None and self.identity.style == "klipper" and klipper_command(command) != params.code:
+            params = None  # Klipper takes a code as written: "M0104" is no command there (gcode/words.py)
         if params is not None and params.code not in self.identity.unsupported:
             handler = self._handlers.get(params.code)
         extra = None
@@ -494,7 +497,7 @@ class VirtualPrinter:
 
     def _unknown(self, command: str, params: Params | None) -> None:
         if self.identity.style == "klipper":
-            word = command.split()[0].upper() if command.split() else command
+            word = klipper_command(command) or command
             self.send(p.KLIPPER_INFO_PREFIX + p.KLIPPER_UNKNOWN_COMMAND.format(command=word))
         elif self.identity.key == "prusa" and command[:1].upper() in ("G", "M"):
             self.send(p.PRUSA_UNKNOWN_CODE.format(letter=command[0].upper(), command=command))

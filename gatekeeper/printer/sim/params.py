@@ -5,9 +5,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from gatekeeper.gcode.words import read_word
+
 __all__ = ["Params", "parse_command"]
 
-_CODE = re.compile(r"^\s*([A-Za-z])\s*(\d+)(?:\.(\d+))?")
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
 _WORD = re.compile(r"([A-Za-z])([^A-Za-z\s]*)")
 
@@ -50,13 +51,12 @@ class Params:
 
 
 def parse_command(command: str) -> Params | None:
-    """Split a command; None when it does not start with a letter and a number (not G-code)."""
-    found = _CODE.match(command)
-    if not found:
+    """Split a command as Marlin reads it (gcode/words.read_word: ``M0104`` is M104); None when
+    it does not start with a letter and a number (not G-code)."""
+    word = read_word(command)
+    if word is None:
         return None
-    letter, number, sub = found.groups()
-    code = f"{letter.upper()}{int(number)}" + (f".{int(sub)}" if sub is not None else "")
-    text = command[found.end():].strip()
+    code, text = word.code, word.args
     values: dict[str, str] = {}
     for letter, value in _WORD.findall(text):
         values.setdefault(letter.upper(), value)
