@@ -7,7 +7,7 @@ import pytest
 from gatekeeper.errors import ProfileError, ResolutionError
 from gatekeeper.profile import PROFILES_DIR, PrinterProfile, list_profiles, load_profile, resolve_resolution
 
-SHIPPED = ["bambu-x1c", "creality-ender3-v2", "elegoo-mars3", "generic", "prusa-mk3s", "prusa-mk4", "voron-2.4-350"]
+SHIPPED = ["bambu-x1c", "creality-ender3", "creality-ender3-v2", "elegoo-mars3", "generic", "prusa-mk3s", "prusa-mk4", "ultimaker2", "voron-2.4-350"]
 
 
 def test_every_shipped_profile_loads_and_cites_its_source():
