@@ -18,7 +18,6 @@ import logging
 import queue as queue_mod
 import threading
 import time
-from pathlib import Path
 from typing import Callable
 
 from gatekeeper.config import PrinterSettings
@@ -250,17 +249,39 @@ class PrinterRunner(threading.Thread):
             log.warning("the printer did not answer M27: %s", exc)
             self._lost_link()
             return
-        gcode = self.queue.file_path(job, "gcode")
-        mode = job.release_mode or "stream"
+        source = self._judged_bytes(job)
+        if source is None:
+            return
+        with source:
+            mode = job.release_mode or "stream"
+            try:
+                job = self.queue.transition(job.id, "releasing", f"releasing to {self.settings.port} ({mode})",
+                                            expect={"ready"})
+            except StateConflict:
+                return  # a person held or cancelled it in the meantime
+            if mode == "sd":
+                self._release_sd(job, source)
+            else:
+                self._stream(job, source)
+
+    def _judged_bytes(self, job: JobRecord):
+        """A private copy of the job's G-code that hashes as claimed and judged, or None (the job is held).
+
+        A link, a FIFO or a file changed since its claim is never opened or sent (daemon/job_bytes.py).
+        """
+        from gatekeeper.daemon.job_bytes import snapshot
+
+        entry = job.file("gcode")
+        if entry is None:
+            self._finish(job, "held", "the job has no G-code to send", decision="hold", reasons=["no G-code"])
+            return None
         try:
-            job = self.queue.transition(job.id, "releasing", f"releasing to {self.settings.port} ({mode})",
-                                        expect={"ready"})
-        except StateConflict:
-            return  # a person held or cancelled it in the meantime
-        if mode == "sd":
-            self._release_sd(job, gcode)
-        else:
-            self._stream(job, gcode)
+            return snapshot(self.queue.file_path(job, entry), entry.sha256)
+        except (GatekeeperError, OSError) as exc:
+            reason = str(exc) if isinstance(exc, GatekeeperError) else f"{entry.name}: cannot read: {exc.strerror or exc}"
+            reason = reason.replace(str(self.queue.file_path(job, entry)), entry.name)
+            self._finish(job, "held", reason, decision="hold", reasons=[reason])
+            return None
 
     def _progress(self, job: JobRecord):
         last = [0.0]
@@ -274,11 +295,12 @@ class PrinterRunner(threading.Thread):
         self._acked = 0
         return progress
 
-    def _stream(self, job: JobRecord, gcode: Path) -> None:
-        from gatekeeper.printer.jobs import read_gcode_commands, release_stream
+    def _stream(self, job: JobRecord, gcode) -> None:
+        from gatekeeper.printer.jobs import release_stream, scan_gcode
 
+        name = job.file("gcode").name
         try:
-            total = len(read_gcode_commands(gcode)) + 1  # + the final M400
+            total = scan_gcode(gcode, name=name) + 1  # + the final M400
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return
@@ -286,7 +308,7 @@ class PrinterRunner(threading.Thread):
                                     lines_total=total, last_acked=0)
         progress = self._progress(job)
         try:
-            result = release_stream(self.link, gcode, progress=progress, cancel=self._cancel)
+            result = release_stream(self.link, gcode, progress=progress, cancel=self._cancel, name=name)
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return
@@ -330,14 +352,14 @@ class PrinterRunner(threading.Thread):
         except PrinterError:
             self._lost_link()
 
-    def _release_sd(self, job: JobRecord, gcode: Path) -> None:
+    def _release_sd(self, job: JobRecord, gcode) -> None:
         from gatekeeper.printer.jobs import list_sd, make_sd_name, release_sd
 
         try:
             sd_name = make_sd_name(job.name, taken=set(list_sd(self.link)))
             progress = self._progress(job)
             self.queue.note(job.id, f"uploading to the SD card as {sd_name}")
-            release_sd(self.link, gcode, sd_name, progress=progress)
+            release_sd(self.link, gcode, sd_name, progress=progress, name=job.file("gcode").name)
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return

@@ -19,18 +19,19 @@ moves are idempotent), so a kill -9 at any point leaves journal and folders cons
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sqlite3
 import threading
 import time
+import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gatekeeper.daemon.job_bytes import copy_in, hash_file
 from gatekeeper.errors import GatekeeperError
 
 __all__ = [
@@ -87,6 +88,7 @@ FOLDER_OF_STATE: dict[str, str | None] = {
 }
 FOLDERS = ("incoming", "work", "held", "released", "failed", "reports")
 JOURNAL_NAME = "journal.sqlite3"
+STAGING = ".claiming"  # claim-time copies before their job's intent moves them in (left-overs: reconcile)
 
 State = Literal[
     "queued", "analysing", "ready", "releasing", "printing", "awaiting_clear", "done",
@@ -198,17 +200,9 @@ _DATA_FIELDS = (
 )
 
 
-def sha256_file(path: Path, *, chunk: int = 1 << 20) -> str:
-    """SHA-256 of a regular file, read in 1 MiB chunks (constant memory), never following a link."""
-    digest = hashlib.sha256()
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
-    try:
-        with os.fdopen(fd, "rb", closefd=False) as fh:
-            while block := fh.read(chunk):
-                digest.update(block)
-    finally:
-        os.close(fd)
-    return digest.hexdigest()
+def sha256_file(path: Path) -> str:
+    """SHA-256 of a regular file in constant memory, never following a link (job_bytes.hash_file)."""
+    return hash_file(path)
 
 
 def split_stem(name: str) -> tuple[str, str]:
@@ -378,13 +372,25 @@ class Queue:
             merged is True when the files were identical to an unfinished job's and went into
             its folder under duplicates/ (nothing is deleted, nothing analysed twice).
         """
-        entries = []
-        for role, path in files:
-            path = Path(path)
-            st = path.lstat()
-            is_link = os.path.islink(path)
-            digest = None if is_link or not _is_regular(st) or state != "queued" else sha256_file(path)
-            entries.append(JobFile(role=role, name=path.name, path="", sha256=digest, size=st.st_size, symlink=is_link))
+        entries, copies = [], []  # copies[i]: the job's own copy of files[i], None when it is moved itself
+        try:
+            for role, path in files:
+                path = Path(path)
+                st = path.lstat()
+                is_link = os.path.islink(path)
+                digest, size, copy = None, st.st_size, None
+                if state == "queued" and _is_regular(st):  # the job owns its bytes: see job_bytes
+                    copy = self._staging() / f"{uuid.uuid4().hex}"
+                    copies.append(copy)
+                    digest, size = copy_in(path, copy)
+                else:
+                    copies.append(None)
+                entries.append(JobFile(role=role, name=path.name, path="", sha256=digest, size=size, symlink=is_link))
+        except BaseException:
+            for copy in copies:
+                if copy is not None:
+                    copy.unlink(missing_ok=True)
+            raise
         now = time.time()
         with self._lock:
             with self._transaction():
@@ -392,9 +398,9 @@ class Queue:
                 if target is not None:
                     job = self._job(target)
                     moves = []
-                    for entry, (_role, path) in zip(entries, files):
+                    for entry, (_role, path), copy in zip(entries, files, copies):
                         rel = f"duplicates/{int(now * 1000)}-{safe_name(entry.name)}"
-                        moves.append([self._rel(path), f"{job.folder}/{rel}"])
+                        moves += self._claim_moves(path, copy, f"{job.folder}/{rel}")
                         job.files.append(JobFile(role="duplicate", name=entry.name, path=rel,
                                                  sha256=entry.sha256, size=entry.size))
                     note = "merged a duplicate submission: " + ", ".join(repr(e.name) for e in entries)
@@ -409,13 +415,13 @@ class Queue:
                     folder_base = FOLDER_OF_STATE[state]
                     folder = f"{folder_base}/{job_id:05d}-{safe_name(name, limit_bytes=80)}"
                     moves, used = [], set()
-                    for entry, (_role, path) in zip(entries, files):
+                    for entry, (_role, path), copy in zip(entries, files, copies):
                         inner = safe_name(entry.name)
                         while inner in used:
                             inner = "_" + inner
                         used.add(inner)
                         entry.path = inner
-                        moves.append([self._rel(path), f"{folder}/{inner}"])
+                        moves += self._claim_moves(path, copy, f"{folder}/{inner}")
                     data = {"files": [e.model_dump() for e in entries]}
                     data.update(fields or {})
                     self._db.execute("UPDATE jobs SET folder = ?, data = ? WHERE id = ?",
@@ -510,6 +516,10 @@ class Queue:
             elif job.state not in TERMINAL_STATES:
                 self.transition(job.id, "failed", "its files vanished from the queue", actor="reconcile")
                 notes.append(f"job {job.id}: failed, its files vanished")
+        staging = self.root / STAGING
+        if staging.is_dir():  # copies of claims that a crash stopped before their intent: the file is still in incoming/
+            for left in staging.iterdir():
+                left.unlink(missing_ok=True)
         return notes
 
     # -- internals ---------------------------------------------------------------------------
@@ -528,6 +538,21 @@ class Queue:
         except BaseException:
             self._db.execute("ROLLBACK")
             raise
+
+    def _staging(self) -> Path:
+        """Where claim-time copies are written before their job's intent moves them in."""
+        folder = self.root / STAGING
+        folder.mkdir(exist_ok=True)
+        return folder
+
+    def _claim_moves(self, path: Path, copy: Path | None, target: str) -> list[list]:
+        """The moves that claim `path` into `target`: the job's copy goes in, the dropped name goes away.
+
+        A file that was not copied (a link, a pipe, a file held unread) is moved itself.
+        """
+        if copy is None:
+            return [[self._rel(path), target]]
+        return [[self._rel(copy), target], [self._rel(path), None]]
 
     def _rel(self, path: Path) -> str:
         absolute = Path(os.path.abspath(path))

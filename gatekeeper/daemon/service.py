@@ -384,6 +384,7 @@ class Daemon:
             up=cfg.analysis.up, reports=list(cfg.analysis.reports), gcode_allow=list(cfg.gcode.allow),
             toolpaths=cfg.analysis.toolpaths, workers=cfg.analysis.workers,
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
+            sha256={str(self.queue.file_path(job, f)): f.sha256 for f in job.files if f.role in ("model", "gcode")},
         )
         self.worker.submit(request)
         self._analysing = job.id

@@ -55,6 +55,7 @@ class JudgeRequest:
     toolpaths: bool = False
     display_names: dict = field(default_factory=dict)  # path in the job folder -> the name as dropped
     workers: int | None = None  # processes for the analysis (None: by the model's size and the cores)
+    sha256: dict = field(default_factory=dict)  # path -> the SHA-256 recorded at claim: only those bytes are judged
 
 
 @dataclass
@@ -93,7 +94,9 @@ def judge(request: JudgeRequest) -> JudgeResult:
 
     start = time.perf_counter()
     try:
+        _check_bytes(request, "after it was claimed")
         result = _judge(request)
+        _check_bytes(request, "during the analysis")
     except GatekeeperError as exc:
         result = JudgeResult(request.job_id, "hold", reasons=[str(exc)])
     except MemoryError:
@@ -109,6 +112,14 @@ def judge(request: JudgeRequest) -> JudgeResult:
         result.reasons = [r.replace(path, shown) for r in result.reasons]
         result.warnings = [w.replace(path, shown) for w in result.warnings]
     return result
+
+
+def _check_bytes(request: JudgeRequest, when: str) -> None:
+    """The files still hold the bytes the job claimed (BytesChanged otherwise): the verdict is about them."""
+    from gatekeeper.daemon.job_bytes import verify
+
+    for path, expected in request.sha256.items():
+        verify(path, expected, when=when)
 
 
 def _judge(request: JudgeRequest) -> JudgeResult:

@@ -15,11 +15,13 @@ keep:
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from threading import Event
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, BinaryIO, Union
 
 from gatekeeper.errors import GcodeError, PrinterError
 
@@ -37,6 +39,8 @@ __all__ = [
     "parse_sd_status",
     "read_gcode_commands",
     "read_gcode_program",
+    "iter_gcode_program",
+    "scan_gcode",
     "file_line_of",
     "release_stream",
     "release_sd",
@@ -150,12 +154,15 @@ def parse_sd_status(lines: list[str]) -> tuple[int, int] | None:
     return None
 
 
-def read_gcode_commands(path: Path | str, *, max_length: int | None = None) -> list[str]:
+GcodeSource = Union[Path, str, BinaryIO]  # a file's path, or a binary file open on it (read from its start)
+
+
+def read_gcode_commands(path: GcodeSource, *, max_length: int | None = None) -> list[str]:
     """The commands of a G-code file as they will be sent (see `read_gcode_program`)."""
     return read_gcode_program(path, max_length=max_length)[0]
 
 
-def read_gcode_program(path: Path | str, *, max_length: int | None = None) -> tuple[list[str], list[int]]:
+def read_gcode_program(path: GcodeSource, *, max_length: int | None = None) -> tuple[list[str], list[int]]:
     """The commands of a G-code file as they will be sent, and the file line number of each.
 
     Comments are stripped and blank lines dropped, so command k (1-based) is file line
@@ -163,7 +170,8 @@ def read_gcode_program(path: Path | str, *, max_length: int | None = None) -> tu
 
     The whole file is checked before anything is sent, so a bad line never leaves a job half
     printed: a line that is not ASCII, breaks the framing (gcode/words.framing_problem) or is
-    longer than the firmware's limit raises.
+    longer than the firmware's limit raises. It holds the whole program; a stream reads the
+    file as it goes (`iter_gcode_program`, `scan_gcode`).
 
     Raises
     ------
@@ -171,48 +179,95 @@ def read_gcode_program(path: Path | str, *, max_length: int | None = None) -> tu
         "path: line N: ..." when the file cannot be read, or a line is not ASCII, breaks the
         framing or is too long.
     """
+    commands: list[str] = []
+    file_lines: list[int] = []
+    for number, command in iter_gcode_program(path, max_length=max_length):
+        commands.append(command)
+        file_lines.append(number)
+    return commands, file_lines
+
+
+def _shown(source: GcodeSource, name: str | None) -> str:
+    """What errors call a G-code source: `name`, else its path."""
+    if name:
+        return name
+    return str(source) if isinstance(source, (str, Path)) else str(getattr(source, "name", "<gcode>"))
+
+
+@contextmanager
+def _binary_lines(source: GcodeSource, name: str | None) -> Iterator[tuple[Iterator[bytes], str]]:
+    """(the source's lines from its start, the name errors give it); a path is opened and closed here."""
+    shown = _shown(source, name)
+    if isinstance(source, (str, Path)):
+        try:
+            fh = open(source, "rb")
+        except OSError as exc:
+            raise GcodeError(f"cannot read: {exc.strerror or exc}", shown) from None
+        with fh:
+            yield fh, shown
+        return
+    source.seek(0)
+    yield source, shown
+
+
+def iter_gcode_program(source: GcodeSource, *, max_length: int | None = None,
+                       name: str | None = None) -> Iterator[tuple[int, str]]:
+    """(file line, command) for each command of a G-code file, read a line at a time (constant memory).
+
+    A line that is not ASCII, breaks the framing or is longer than the firmware's limit raises
+    GcodeError when it is reached; callers that must not stop half-way check the whole file
+    first (`scan_gcode`).
+    """
     from gatekeeper.gcode.words import MAX_COMMAND_LENGTH, framing_problem
     from gatekeeper.printer.protocol import strip_comment
 
     limit = MAX_COMMAND_LENGTH if max_length is None else max_length
-    commands: list[str] = []
-    file_lines: list[int] = []
-    try:
-        with open(path, "rb") as fh:
-            for number, raw in enumerate(fh, start=1):
-                try:
-                    text = raw.decode("ascii")
-                except UnicodeDecodeError:
-                    text = raw.decode("utf-8", "replace")
-                    if not strip_comment(text).isascii():
-                        raise GcodeError(f"line {number}: a command holds a non-ASCII character", str(path)) from None
-                command = strip_comment(text)
-                if not command:
-                    continue
-                why = framing_problem(command.rstrip("\r\n"))
-                if why is not None:  # held at analysis too (gcode.framing); never half-streamed
-                    raise GcodeError(f"line {number}: {why}", str(path))
-                if len(command) > limit:
-                    raise GcodeError(f"line {number}: {len(command)} characters, the firmware takes at most {limit}",
-                                     str(path))
-                commands.append(command)
-                file_lines.append(number)
-    except OSError as exc:
-        raise GcodeError(f"cannot read: {exc.strerror or exc}", str(path)) from None
-    return commands, file_lines
+    with _binary_lines(source, name) as (lines, shown):
+        for number, raw in enumerate(lines, start=1):
+            try:
+                text = raw.decode("ascii")
+            except UnicodeDecodeError:
+                text = raw.decode("utf-8", "replace")
+                if not strip_comment(text).isascii():
+                    raise GcodeError(f"line {number}: a command holds a non-ASCII character", shown) from None
+            command = strip_comment(text)
+            if not command:
+                continue
+            why = framing_problem(command.rstrip("\r\n"))
+            if why is not None:  # held at analysis too (gcode.framing); never half-streamed
+                raise GcodeError(f"line {number}: {why}", shown)
+            if len(command) > limit:
+                raise GcodeError(f"line {number}: {len(command)} characters, the firmware takes at most {limit}", shown)
+            yield number, command
+
+
+def scan_gcode(source: GcodeSource, *, name: str | None = None) -> int:
+    """Check a whole G-code file as `iter_gcode_program` reads it, holding none of it; returns its command count.
+
+    Raises
+    ------
+    GcodeError
+        As `iter_gcode_program`, before anything is sent.
+    """
+    return sum(1 for _ in iter_gcode_program(source, name=name))
 
 
 # --- printer actions -------------------------------------------------------------------------
 
-def release_stream(link: "PrinterLink", gcode_path: Path | str, *,
+def release_stream(link: "PrinterLink", gcode_path: GcodeSource, *,
                    progress: Callable[[int, int, int], None] | None = None,
-                   cancel: Event | None = None, finish_with_m400: bool = True) -> "StreamResult":
-    """Stream a G-code file over the link, one acknowledged line at a time.
+                   cancel: Event | None = None, finish_with_m400: bool = True,
+                   name: str | None = None) -> "StreamResult":
+    """Stream a G-code file over the link, one acknowledged line at a time, reading it as it goes.
 
     Parameters
     ----------
+    gcode_path : path or binary file
+        The G-code; the daemon passes its private, verified copy (daemon/job_bytes.py).
     finish_with_m400 : bool
         Append ``M400`` (wait for moves to finish): its ok is the moment the print is done.
+    name : str or None
+        What errors call the file (default: its path).
 
     Returns
     -------
@@ -222,21 +277,34 @@ def release_stream(link: "PrinterLink", gcode_path: Path | str, *,
     Raises
     ------
     GcodeError
-        Before anything is sent, when the file cannot be read.
+        Before anything is sent, when the file cannot be read (the whole file is checked first).
     PrinterError
         A subclass with `.last_acked` (commands acknowledged) and `.file_line` (the file line
         of the last acknowledged command, 0 when none) when the printer failed mid-stream.
     """
     from gatekeeper.printer.link import PrinterLinkError
 
-    commands, file_lines = read_gcode_program(gcode_path)
+    total = scan_gcode(gcode_path, name=name) + (1 if finish_with_m400 else 0)
+    commands = (command for _number, command in iter_gcode_program(gcode_path, name=name))
     if finish_with_m400:
-        commands.append("M400")
+        commands = itertools.chain(commands, ["M400"])
     try:
-        return link.stream(commands, total=len(commands), progress=progress, cancel=cancel)
+        return link.stream(commands, total=total, progress=progress, cancel=cancel)
     except PrinterLinkError as exc:
-        exc.file_line = file_line_of(file_lines, exc.last_acked)
+        exc.file_line = _file_line_at(gcode_path, exc.last_acked, name)
         raise
+
+
+def _file_line_at(source: GcodeSource, acked: int, name: str | None) -> int:
+    """The file line of command number `acked`, read again from the file (nothing of it is kept)."""
+    last = 0
+    if acked <= 0:
+        return 0
+    for count, (number, _command) in enumerate(iter_gcode_program(source, name=name), start=1):
+        last = number
+        if count == acked:
+            break
+    return last
 
 
 def file_line_of(file_lines: list[int], acked: int) -> int:
@@ -251,8 +319,8 @@ def list_sd(link: "PrinterLink") -> dict[str, int | None]:
     return parse_sd_listing(link.command("M20"))
 
 
-def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
-               progress: Callable[[int, int, int], None] | None = None) -> None:
+def release_sd(link: "PrinterLink", gcode_path: GcodeSource, sd_name: str, *,
+               progress: Callable[[int, int, int], None] | None = None, name: str | None = None) -> None:
     """Upload the analysed G-code to the SD card, verify it there, then select and start it.
 
     Steps: M20 (the name must be free: an old file of that name could not be told from the
@@ -270,13 +338,15 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
         When the name is invalid or taken, the card refuses the file, or the check fails.
     """
     check_sd_name(sd_name)
-    commands = read_gcode_commands(gcode_path)
-    for number, command in enumerate(commands, start=1):
+    payload = count = 0
+    for count, (_line, command) in enumerate(iter_gcode_program(gcode_path, name=name), start=1):
         if command.split()[0].upper() in _UPLOAD_FORBIDDEN:
-            raise GcodeError(f"command {number} ({command.split()[0]}) would break an SD upload", str(gcode_path))
+            raise GcodeError(f"command {count} ({command.split()[0]}) would break an SD upload",
+                             _shown(gcode_path, name))
+        payload += len(command)
     # Marlin writes each line as command + "\r\n"; a firmware writing "\n" is accepted too.
-    payload = sum(len(command) for command in commands)
-    expected_sizes = {payload + 2 * len(commands), payload + len(commands)}
+    expected_sizes = {payload + 2 * count, payload + count}
+    commands = (command for _line, command in iter_gcode_program(gcode_path, name=name))
 
     before = list_sd(link)
     if sd_name.upper() in before:
@@ -285,7 +355,7 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
     if not any("Writing to file" in line for line in opened):
         raise PrinterError(f"the SD card refused {sd_name}: {_first_text(opened)}")
     try:
-        _upload_and_start(link, commands, sd_name, expected_sizes, progress)
+        _upload_and_start(link, commands, count, sd_name, expected_sizes, progress)
     except PrinterError as exc:
         # A damaged upload must not stay on the card: someone could pick it on the printer's
         # screen and print a truncated job. Deleting it needs a working link; the error says
@@ -295,11 +365,11 @@ def release_sd(link: "PrinterLink", gcode_path: Path | str, sd_name: str, *,
         raise
 
 
-def _upload_and_start(link: "PrinterLink", commands: list[str], sd_name: str, expected_sizes: set[int],
-                      progress) -> None:
+def _upload_and_start(link: "PrinterLink", commands: Iterator[str], count: int, sd_name: str,
+                      expected_sizes: set[int], progress) -> None:
     """release_sd after M28 was accepted: the lines, M29, the checks, M23 and M24."""
     try:
-        link.stream(commands, total=len(commands), progress=progress)
+        link.stream(commands, total=count, progress=progress)
     finally:
         # Close the file even when the upload failed, so the printer leaves write mode.
         saved = link.command("M29")
