@@ -281,7 +281,7 @@ def _square_layers(zs: list[float], size: float = 10.0, width: float = 0.45) -> 
     return "\n".join(lines) + "\n"
 
 
-def test_variable_layer_heights_snap_to_the_grid(tmp_path, base):
+def test_variable_layer_heights_are_layers_as_printed(tmp_path, base):
     zs = [0.2, 0.3, 0.4, 0.6, 0.8, 0.9, 1.0, 1.2]
     path = tmp_path / "vlh.gcode"
     path.write_text(_square_layers(zs))
@@ -292,7 +292,7 @@ def test_variable_layer_heights_snap_to_the_grid(tmp_path, base):
     assert parser.summary.layer_z_mm == pytest.approx(zs)
     assert parser.summary.layer_height_mm == pytest.approx([0.2, 0.1, 0.1, 0.2, 0.2, 0.1, 0.1, 0.2])
     rep = analyze_gcode(path, resolution=base).report
-    assert rep.layers == 6  # 1.2 mm in 0.2 mm layers: 0.3 and 0.9 share a layer with their neighbour
+    assert rep.layers == 8  # one analysis layer per printed layer, whatever its height
     assert any(n.startswith("variable layer heights 0.1-0.2 mm") for n in rep.model.notes)
     assert rep.solid.bodies == 1 and rep.solid.islands == 0 and rep.empty.watertight is True
 
@@ -446,11 +446,13 @@ def test_a_purge_line_before_the_first_layer_is_not_part_of_the_part(tmp_path, b
     plain = synth.SliceJob(synth.box(10, 10), height_mm=1, flavor="cura")
     ref = analyze_gcode(synth.write_gcode(plain, tmp_path / "plain.gcode"), resolution=base)
     assert out.source.stats.aux_segments == ref.source.stats.aux_segments + 2  # the two purge strokes
-    # without any layer marker the same lines are simply material
+    # without any marker the purge strokes stand apart on the bed: the geometric rule keeps them out
     bare = tmp_path / "bare.gcode"
     bare.write_text("\n".join(ln for ln in (tmp_path / "purge.gcode").read_text().splitlines()
-                              if not ln.startswith(";LAYER")) + "\n")
-    assert analyze_gcode(bare, resolution=base).report.solid.bodies == 2
+                              if not ln.startswith((";LAYER", ";TYPE"))) + "\n")
+    plain_rep = analyze_gcode(bare, resolution=base)
+    assert plain_rep.report.solid.bodies == 1 and plain_rep.report.verdict.decision == "release"
+    assert plain_rep.source.stats.aux_segments >= 2
 
 
 def test_toolpath_rasters_equal_rasterising_their_points(tmp_path):

@@ -317,10 +317,12 @@ def test_bgcode_written_by_libbgcode(tmp_path, compression, encoding):
     rep = analyze_gcode(bg, resolution=resolve_resolution()).report
     assert rep.model.format == "bgcode" and rep.layers == ref.layers
     if encoding == "MeatPack":
-        # plain MeatPack drops every comment, the slicer's ;TYPE: markers with them: the skirt is
-        # then material like the rest, and inside/outside falls back to the point-cloud criterion
+        # plain MeatPack drops every comment, the slicer's ;TYPE: markers with them: the skirt ring
+        # stands apart on the bed (the rule for marker-less files), and inside/outside falls back
+        # to the point-cloud criterion
         assert "no outer perimeter markers: inside/outside by the point-cloud criterion" in rep.model.notes
-        assert rep.solid.bodies == ref.solid.bodies + 1  # the skirt ring
+        assert rep.solid.bodies == ref.solid.bodies
+        assert "skirt/brim/purge" in rep.model.notes[1] and " 0 skirt/brim/purge" not in rep.model.notes[1]
     else:
         assert rep.model.points == ref.model.points
         assert (rep.solid.bodies, rep.solid.holes, rep.empty.watertight) == (ref.solid.bodies, ref.solid.holes, True)

@@ -13,11 +13,10 @@ def _circles(n_layers, per_layer, chords, radius=20.0):
     rows = []
     t = np.linspace(0, 2 * np.pi, chords + 1)
     for layer in range(n_layers):
-        z = 0.2 * (layer + 1)
         for i in range(per_layer):
             cx, cy = (i % 20) * 50.0, (i // 20) * 50.0
             x, y = cx + radius * np.cos(t), cy + radius * np.sin(t)
-            rows.append(np.column_stack([x[:-1], y[:-1], x[1:], y[1:], np.full(chords, z), np.ones(chords), np.ones(chords)]))
+            rows.append(np.column_stack([x[:-1], y[:-1], x[1:], y[1:], np.full(chords, layer), np.ones(chords), np.ones(chords)]))
     return [np.concatenate(rows)], t
 
 
@@ -25,7 +24,7 @@ def _circles(n_layers, per_layer, chords, radius=20.0):
 def test_every_loop_of_a_crowded_layer_is_found_whole_on_its_circle(chords):
     # loops shorter and longer than the first search window (256 moves), many per layer
     moves, t = _circles(2, 60, chords)
-    loops, n_open = _outer_loops(moves, 0.2, tol_mm=0.05)
+    loops, n_open = _outer_loops(moves, tol_mm=0.05)
     assert n_open == 0
     assert sorted(loops) == [0, 1] and all(len(v) == 60 for v in loops.values())
     for k in (0, 1):
@@ -38,5 +37,5 @@ def test_every_loop_of_a_crowded_layer_is_found_whole_on_its_circle(chords):
 def test_a_loop_cut_by_the_next_layer_is_closed_by_its_chord():
     moves, _ = _circles(2, 3, 300)
     m = np.delete(moves[0], np.arange(750, 900), axis=0)  # layer 0: the third circle stops half way
-    loops, n_open = _outer_loops([m], 0.2, tol_mm=0.05)
+    loops, n_open = _outer_loops([m], tol_mm=0.05)
     assert n_open == 1 and len(loops[0]) == 3 and len(loops[1]) == 3

@@ -110,6 +110,8 @@ class MoveBlock:
         1-based line numbers.
     width_mm : ndarray, shape (m,) float32
         Extrusion width of the last `;WIDTH:` marker (PrusaSlicer), NaN before any.
+    height_mm : ndarray, shape (m,) float32
+        Path height of the last `;HEIGHT:` marker (PrusaSlicer: the layer's, or a bridge's), NaN before any.
     """
 
     start: np.ndarray
@@ -119,6 +121,7 @@ class MoveBlock:
     layer: np.ndarray
     line: np.ndarray
     width_mm: np.ndarray | None = None  # (m,) float32 the last ;WIDTH: marker, NaN when none
+    height_mm: np.ndarray | None = None  # (m,) float32 the last ;HEIGHT: marker, NaN when none
 
     def __len__(self) -> int:
         return len(self.line)
@@ -152,8 +155,10 @@ class ParseSummary:
     arcs: int = 0
     firmware_retractions: int = 0
     layer_markers: int = 0
-    layer_z_mm: list[float] = field(default_factory=list)  # ;Z: or the first extrusion Z of each marker layer
-    layer_height_mm: list[float] = field(default_factory=list)  # ;HEIGHT: per marker layer, when given
+    # per marker layer: ;Z:, else the z of its first extrusion, else the lowest z its moves reach
+    layer_z_mm: list[float] = field(default_factory=list)
+    # per marker layer: the first ;HEIGHT: after it (later ones are path heights, e.g. bridges), NaN if none
+    layer_height_mm: list[float] = field(default_factory=list)
     ends_with_newline: bool = True
     last_line: str = ""  # the last non-empty line (truncation check)
     inches: bool = False  # G20 seen
@@ -298,8 +303,11 @@ class GcodeParser:
         self._unit = 1.0  # 25.4 after G20
         self._feature = 0
         self._width = math.nan
+        self._height = math.nan
         self._layer = -1
         self._layer_z_pending = False  # a marker layer whose Z is not known yet
+        self._height_pending = False  # a marker layer whose first ;HEIGHT: is still to come
+        self._layer_move_zmin: dict[int, float] = {}  # lowest move z per marker layer (layers without extrusion)
 
     # -- driver ---------------------------------------------------------------------------------
 
@@ -334,6 +342,9 @@ class GcodeParser:
             if len(block):
                 yield block
         self.summary.lines = line0
+        for lay, zmin in self._layer_move_zmin.items():
+            if lay < len(self.summary.layer_z_mm) and math.isnan(self.summary.layer_z_mm[lay]):
+                self.summary.layer_z_mm[lay] = zmin
         tail_lines = [ln.strip() for ln in last_chunk_tail.split(b"\n") if ln.strip()]
         self.summary.last_line = tail_lines[-1].decode("utf-8", "replace") if tail_lines else ""
 
@@ -496,6 +507,7 @@ class GcodeParser:
         # markers: features and marker layers, assigned to records by line number
         feat_lines, feat_ids, layer_lines = [], [], []
         width_lines, widths = [], []
+        height_lines, heights = [], []
         for li, key, value in markers:
             if key == b"TYPE:":
                 name = value.decode("utf-8", "replace").strip()
@@ -509,7 +521,8 @@ class GcodeParser:
                 layer_lines.append(li)
                 self.summary.layer_markers += 1
                 self.summary.layer_z_mm.append(math.nan)  # filled by ;Z: or the first extrusion
-                self._layer_z_pending = True
+                self.summary.layer_height_mm.append(math.nan)
+                self._layer_z_pending = self._height_pending = True
             elif key == b"Z:":
                 self._marker_z(value)
             elif key == b"WIDTH:":
@@ -520,15 +533,22 @@ class GcodeParser:
                     pass
             elif key == b"HEIGHT:":
                 try:
-                    self.summary.layer_height_mm.append(float(value))
+                    h = float(value)
                 except ValueError:
-                    pass
+                    continue
+                heights.append(h)
+                height_lines.append(li)
+                if self._height_pending:
+                    self.summary.layer_height_mm[-1] = h
+                    self._height_pending = False
         # a ;Z: right after ;LAYER_CHANGE fills that layer's z; Cura has no ;Z:, so its layer z
         # comes from the first extrusion (below)
         if n == 0:
             self._advance_markers(feat_lines, feat_ids, layer_lines)
             if widths:
                 self._width = widths[-1]
+            if heights:
+                self._height = heights[-1]
             return _empty_block()
         kind = rec_kind
         chunk_start_pos = self._pos.copy()
@@ -602,13 +622,16 @@ class GcodeParser:
         layer_counts = np.searchsorted(np.asarray(layer_lines, dtype=np.int64), rel_lines, side="right")
         layer = (self._layer + layer_counts).astype(np.int32)
         width = _label_by_line(rel_lines, width_lines, widths, self._width).astype(np.float32)
+        height = _label_by_line(rel_lines, height_lines, heights, self._height).astype(np.float32)
         if widths:
             self._width = widths[-1]
+        if heights:
+            self._height = heights[-1]
         self._record_layer_z(layer, end, extruded, layer_lines)
         self._advance_markers(feat_lines, feat_ids, layer_lines)
         self.summary.moves += len(lines)
         return MoveBlock(start=start, end=end, extruded_mm=extruded, feature=feature, layer=layer, line=lines,
-                         width_mm=width)
+                         width_mm=width, height_mm=height)
 
     def _evolve_xyz(self, kind, v, abs_xyz, unit, is_motion) -> np.ndarray:
         """Machine X/Y/Z after each record of one segment without G92-XYZ/G28: (k, 3)."""
@@ -643,10 +666,17 @@ class GcodeParser:
             self._layer_z_pending = False
 
     def _record_layer_z(self, layer, end, extruded, layer_lines) -> None:
-        """One z per marker layer: the ;Z: marker, else the z of its first extrusion."""
+        """One z per marker layer: the ;Z: marker, else the z of its first extrusion (else, at the
+        end of the file, the lowest z its moves reach: a layer whose extrusion was removed)."""
         zs = self.summary.layer_z_mm
         if not zs:
             return
+        if len(layer):  # `layer` never decreases within a block
+            cuts = np.flatnonzero(np.diff(layer)) + 1
+            starts = np.concatenate([[0], cuts])
+            for lay, zmin in zip(layer[starts].tolist(), np.minimum.reduceat(end[:, 2], starts).tolist()):
+                if lay >= 0:
+                    self._layer_move_zmin[lay] = min(zmin, self._layer_move_zmin.get(lay, math.inf))
         ext = np.flatnonzero(extruded > EXTRUDE_EPS)
         if not len(ext):
             return
@@ -741,7 +771,7 @@ def _paired_word_records(text: bytes, idx: np.ndarray, n_lines: int):
 
 def _empty_block() -> MoveBlock:
     return MoveBlock(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int16), np.zeros(0, np.int32),
-                     np.zeros(0, np.int64), np.zeros(0, np.float32))
+                     np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.float32))
 
 
 def _ffill_mode(kind: np.ndarray, events: dict[int, float], initial: float) -> np.ndarray:

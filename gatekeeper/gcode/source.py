@@ -1,18 +1,19 @@
 """Toolpaths as a PointSource: what the printer will lay down, layer by layer.
 
-One streaming pass over the G-code keeps only the extruding segments (x0, y0, x1, y1, z as
-float32, 20 bytes each, spooled to a temporary file) and the outer perimeters' nozzle paths;
-travel moves are not material. Each `points_in` samples the segments of the layers it is
-asked for, so memory stays at one layer's points.
+One streaming pass over the G-code keeps only the extruding segments (x0, y0, x1, y1, z,
+width, printed layer as float32, spooled to a temporary file) and the outer perimeters'
+nozzle paths; travel moves are not material. Each `points_in` samples the segments of the
+layers it is asked for, so memory stays at one layer's points.
 
-Where the points go in z (why it is not simply the nozzle z): the analysis grid is laid on
-the print's own layers, from the bed up. A print layer with its nozzle at Z is grid layer
-k = round(Z / dz) - 1 (grid z0 = 0, the bed), and its material is placed at the middle of
-that grid layer, outside every overlap band, so a layer's image is exactly what
-that layer extrudes (a gap in one layer's wall stays a gap). Layers touch where they really
-touch: for every xy cell extruded in both layer k and k + 1, one contact point sits on their
-boundary, inside the overlap band, which joins the two in the Mapper graph. Variable layer
-heights snap to the nearest grid layer.
+Where the points go in z: the analysis layers are the levels of the printed layers
+(gatekeeper.gcode.layers): level k is the z interval between two consecutive layer
+boundaries, and each printed layer's material is in every level its (base, top] spans. The
+pipeline's grid is laid on the levels as equal steps of `layer_height_mm` from the bed
+(level k is grid layer k; `level_bottom_mm` gives its real z), and a level's material sits at
+the middle of its grid layer, outside every overlap band, so a layer's image is exactly what
+that layer extrudes. Layers touch where they really touch: for every xy cell extruded in both
+level k and k + 1, one contact point sits on their boundary, inside the overlap band, which
+joins the two in the Mapper graph. A z range that no printed layer fills is an empty level.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from typing import Callable
 import numpy as np
 
 from gatekeeper.errors import GcodeError
+from gatekeeper.gcode import layers as printed
+from gatekeeper.gcode.layers import LAYER_MEET_TOL_MM, PrintedLayers
+from gatekeeper.gcode.markerless import apart_on_the_bed
 from gatekeeper.gcode.parse import EXTRUDE_EPS, GcodeParser, MoveBlock, feature_class, perimeter_class
 
 __all__ = ["ToolpathSource", "ToolpathStats", "even_odd_mask", "boundary_loops"]
@@ -93,19 +97,20 @@ class ToolpathSource:
         a layer with overhang perimeters only has its loops under key -1 - k.
     """
 
-    def __init__(self, part: np.ndarray, support: np.ndarray, loops: dict[int, list[np.ndarray]], *,
-                 xy_mm: float, layer_height_mm: float, sample_step_mm: float, z_first_mm: float,
-                 stats: ToolpathStats, path: str = ""):
+    def __init__(self, part: tuple[np.ndarray, np.ndarray], support: tuple[np.ndarray, np.ndarray],
+                 loops: dict[int, list[np.ndarray]], *, layers: PrintedLayers, xy_mm: float,
+                 layer_height_mm: float, sample_step_mm: float, stats: ToolpathStats, path: str = ""):
         self.path = path
         self.xy_mm = float(xy_mm)
         self.layer_height_mm = float(layer_height_mm)
         self.sample_step_mm = float(sample_step_mm)
-        self.z0_mm = 0.0  # the bed: a part whose first extrusion is above it starts in mid-air
+        self.z0_mm = 0.0  # the bed: a part whose first layer does not meet it starts in mid-air
         self.stats = stats
-        self._part_rows, self._part_offsets = self._by_layer(part)
-        self._support_rows, self._support_offsets = self._by_layer(support)
+        self.layers = layers
+        self._part_rows, self._part_offsets = part
+        self._support_rows, self._support_offsets = support
         self.outer_loops = loops
-        self.n_layers = max(len(self._part_offsets) - 1, len(self._support_offsets) - 1, 1)
+        self.n_layers = len(self._part_offsets) - 1
         if len(self._part_rows):
             seg = self._part_rows
             lo = np.minimum(seg[:, 0:2], seg[:, 2:4]).min(axis=0).astype(np.float64)
@@ -114,7 +119,7 @@ class ToolpathSource:
             lo, hi = lo - pad, hi + pad
         else:
             lo = hi = np.zeros(2)
-        top = self.z0_mm + (len(self._part_offsets) - 1 - 0.5) * self.layer_height_mm
+        top = self.z0_mm + (self.n_layers - 0.5) * self.layer_height_mm
         self.bounds_mm = np.array([[lo[0], lo[1], self.z0_mm], [hi[0], hi[1], max(top, self.z0_mm)]])
         self._cells_cache: dict[int, np.ndarray] = {}
         self.points_yielded = 0
@@ -152,13 +157,16 @@ class ToolpathSource:
         """
         path = Path(path)
         parser = parser or GcodeParser(path)
-        part, support = _Spool(6), _Spool(6)
+        part, support = _Spool(7), _Spool(7)
         before_layers: list[np.ndarray] = []  # part-typed extrusion before the first layer marker
         default_width = extrusion_width_mm if extrusion_width_mm and extrusion_width_mm > 0 else xy_mm
         stats = ToolpathStats()
         outer_moves: list[np.ndarray] = []  # (k, 7): x0 y0 x1 y1 z extruding outer-typed
         class_of: list[int] = []
         outer_of: list[int] = []  # 0 no, 1 outer, 2 other perimeter (overhang etc.)
+        iron_of: list[bool] = []  # ironing: a pass over a finished top, its path height is not the layer's
+        heights = _PathHeights()
+        filler = np.zeros(0, np.int64)  # per marker layer + 1: part moves that are not outer perimeter
         feature_counts = np.zeros(0, np.int64)
         for block in parser.blocks():
             if on_block is not None:
@@ -170,6 +178,7 @@ class ToolpathSource:
                 # inner perimeters are not followed: only an outer loop (and an overhang piece of
                 # one, or a layer of overhangs only) bounds the part
                 outer_of.append(1 if pc == "outer" else (2 if pc == "overhang" else 0))
+                iron_of.append("ironing" in name.lower())
             cls_arr = np.asarray(class_of, np.int8)[block.feature]
             d = block.end[:, :2] - block.start[:, :2]
             moved = (np.abs(d) > 1e-9).any(axis=1)
@@ -177,7 +186,8 @@ class ToolpathSource:
             stats.travel_moves += int((moved & ~ext).sum())
             bw = block.width_mm if block.width_mm is not None else np.full(len(block), np.nan, np.float32)
             bw = np.where(np.isfinite(bw) & (bw > 0), bw, default_width)
-            rows = np.concatenate([block.start[:, :2], block.end[:, :2], block.end[:, 2:3], bw[:, None]], axis=1)
+            rows = np.concatenate([block.start[:, :2], block.end[:, :2], block.end[:, 2:3], bw[:, None],
+                                   block.layer[:, None]], axis=1)
             is_part = ext & (cls_arr == _PART)
             early = is_part & (block.layer < 0)
             if early.any():
@@ -187,14 +197,22 @@ class ToolpathSource:
                 is_part &= ~early
             part.append(rows[is_part])
             support.append(rows[ext & (cls_arr == _SUPPORT)])
+            if block.height_mm is not None:
+                heights.feed(block.layer, block.height_mm, is_part & ~np.asarray(iron_of, bool)[block.feature],
+                             ext & (cls_arr == _SUPPORT))
             stats.aux_segments += int((ext & (cls_arr == _AUX)).sum())
             if len(feature_counts) < len(parser.features):
                 feature_counts = np.concatenate([feature_counts, np.zeros(len(parser.features) - len(feature_counts), np.int64)])
             feature_counts += np.bincount(block.feature[ext], minlength=len(feature_counts))[: len(feature_counts)]
             oc = np.asarray(outer_of, np.int8)[block.feature]
+            if len(block):
+                counts = np.bincount(block.layer[is_part & (oc == 0)] + 1, minlength=int(block.layer[-1]) + 2)
+                filler = np.concatenate([filler, np.zeros(max(0, len(counts) - len(filler)), np.int64)])
+                filler[: len(counts)] += counts
             sel = (oc > 0) & moved
             if sel.any():
-                outer_moves.append(np.concatenate([rows[sel, :5], ext[sel, None], (oc[sel] == 1)[:, None]], axis=1))
+                outer_moves.append(np.concatenate([rows[sel, :5], ext[sel, None], (oc[sel] == 1)[:, None],
+                                                   rows[sel, 6:7]], axis=1))
         stats.features = {name: int(c) for name, c in zip(parser.features, feature_counts) if c}
         part_rows, support_rows = part.array(), support.array()
         if before_layers:
@@ -210,40 +228,43 @@ class ToolpathSource:
             raise GcodeError("no G-code commands in the file (is it G-code?)", path)
         if stats.part_segments == 0:
             raise GcodeError("no extrusion of the part: the G-code lays no material (only travel, or only skirt/support)", path)
-        z_all = part_rows[:, 4]
-        z_first = float(z_all.min())
-        if len(support_rows):
-            z_first = min(z_first, float(support_rows[:, 4].min()))
-        uz = np.unique(np.round(z_all.astype(np.float64), 4))
-        stats.z_first_mm, stats.z_top_mm, stats.print_layers = z_first, float(uz[-1]), len(uz)
-        if len(uz) > 1:
-            steps = np.diff(uz)
-            stats.min_layer_step_mm, stats.max_layer_step_mm = float(steps.min()), float(steps.max())
+        if not parser.summary.layer_markers and len(parser.features) == 1:
+            # no markers of any kind: skirt and purge lines are found by their shape
+            ids, pre = printed.from_moves(np.asarray(part_rows[:, 4], np.float64))
+            apart = apart_on_the_bed(part_rows, ids, pre.top_mm, xy_mm)
+            if apart.any():
+                stats.aux_segments += int(apart.sum())
+                part_rows = np.asarray(part_rows)[~apart]
+                stats.part_segments = len(part_rows)
+        layers, part_layer, support_layer, outer_layer = _printed_layers(
+            parser, heights, part_rows, support_rows, np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8)))
+        if (support_layer < 0).any():  # support before the first layer marker: start G-code, not the part's
+            stats.aux_segments += int((support_layer < 0).sum())
+            support_rows, support_layer = np.asarray(support_rows)[support_layer >= 0], support_layer[support_layer >= 0]
+            stats.support_segments = len(support_rows)
+        _layer_stats(stats, layers, part_layer)
+        n = int(layers.end_level[np.unique(np.concatenate([part_layer, support_layer]))].max())
         width = default_width
         step = 0.5 * min(width, xy_mm)
         # a loop is closed when the nozzle is back within a quarter line width of its start
         # (PrusaSlicer stops 15 % of the nozzle short: the seam gap)
-        loops, n_open = _outer_loops(outer_moves, layer_height_mm, tol_mm=0.25 * max(width, xy_mm))
+        outer = np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8))
+        keep = outer_layer >= 0
+        loops, n_open = _outer_loops([np.column_stack([outer[keep, :4], outer_layer[keep], outer[keep, 5:7]])],
+                                     tol_mm=0.25 * max(width, xy_mm))
         stats.outer_loops = sum(len(v) for v in loops.values())
         stats.open_outer_loops = n_open
-        return cls(part_rows, support_rows, loops, xy_mm=xy_mm, layer_height_mm=layer_height_mm,
-                   sample_step_mm=step, z_first_mm=z_first, stats=stats, path=str(path))
+        if parser.summary.layer_markers:
+            _walls_only(loops, layers, filler[1:])
+        return cls(_by_level(part_rows, part_layer, layers, n), _by_level(support_rows, support_layer, layers, n),
+                   _loops_by_level(loops, layers), layers=layers, xy_mm=xy_mm, layer_height_mm=layer_height_mm,
+                   sample_step_mm=step, stats=stats, path=str(path))
 
     def _layer_key(self, z: np.ndarray) -> np.ndarray:
-        key = np.rint((z.astype(np.float64) - self.z0_mm) / self.layer_height_mm - 1.0).astype(np.int64)
-        return np.maximum(key, 0)
-
-    def _by_layer(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rows grouped by grid layer: (rows sorted by layer, offsets (n_layers + 1,))."""
-        if not len(rows):
-            return rows, np.zeros(1, np.int64)
-        key = self._layer_key(rows[:, 4])
-        if np.any(np.diff(key) < 0):  # sequential printing: objects one after another
-            order = np.argsort(key, kind="stable")
-            rows, key = np.asarray(rows)[order], key[order]
-        n = int(key[-1]) + 1
-        offsets = np.searchsorted(key, np.arange(n + 1), side="left")
-        return rows, offsets
+        """(m,) the level holding each z, mm (the lowest level whose top is at or above it)."""
+        tops = self.layers.boundaries_mm[1:]
+        key = np.searchsorted(tops, np.asarray(z, np.float64) - LAYER_MEET_TOL_MM, side="left")
+        return np.clip(key, 0, self.n_layers - 1)
 
     # -- PointSource ----------------------------------------------------------------------------
 
@@ -473,11 +494,11 @@ class ToolpathSource:
         """
         k = self.grid_layer_of(z_mm)
         xs, ys = np.asarray(xs_mm, dtype=np.float64), np.asarray(ys_mm, dtype=np.float64)
-        if k in self.outer_loops:
-            return even_odd_mask(self.outer_loops[k], xs, ys)
+        loops = list(self.outer_loops.get(k, []))
         # a layer bridged over air has only overhang perimeters, outer and inner alike: keep
         # the boundary loop of each concentric family (see `boundary_loops`)
-        return even_odd_mask(boundary_loops(self.outer_loops.get(-1 - k, []), self.xy_mm), xs, ys)
+        loops += boundary_loops(self.outer_loops.get(-1 - k, []), self.xy_mm)
+        return even_odd_mask(loops, xs, ys)
 
 
 def even_odd_mask(loops: list[np.ndarray], xs: np.ndarray, ys: np.ndarray, rule: str = "even-odd") -> np.ndarray:
@@ -586,8 +607,11 @@ def boundary_loops(loops: list[np.ndarray], width_mm: float) -> list[np.ndarray]
     return keep
 
 
-def _outer_loops(moves: list[np.ndarray], dz: float, tol_mm: float) -> tuple[dict[int, list[np.ndarray]], int]:
-    """Closed outer-perimeter paths per grid layer from the perimeter-typed moves.
+def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list[np.ndarray]], int]:
+    """Closed outer-perimeter paths per printed layer from the perimeter-typed moves.
+
+    `moves` are (k, 7) rows x0 y0 x1 y1 layer extruding outer, in file order (layer: the
+    printed layer's number, see gatekeeper.gcode.layers).
 
     A loop opens at an outer- or overhang-typed extruding move and follows every such move
     (extruding or not: a travel inside a loop is a gap in the wall, not the loop's end) until
@@ -601,7 +625,7 @@ def _outer_loops(moves: list[np.ndarray], dz: float, tol_mm: float) -> tuple[dic
 
     Returns
     -------
-    ({grid layer: [loop (p, 2)]}, number of loops closed by a chord)
+    ({printed layer: [loop (p, 2)]}, number of loops closed by a chord)
 
     Notes
     -----
@@ -615,7 +639,7 @@ def _outer_loops(moves: list[np.ndarray], dz: float, tol_mm: float) -> tuple[dic
     n = len(m)
     x0, y0, x1, y1 = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
     ext, outer = m[:, 5] > 0, m[:, 6] > 0
-    key = np.maximum(np.rint(m[:, 4] / dz).astype(np.int64) - 1, 0)  # grid layer, as ToolpathSource._layer_key
+    key = m[:, 4].astype(np.int64)
     seg_len = np.hypot(x1 - x0, y1 - y0)
     jump2 = np.zeros(n)
     jump2[1:] = (x0[1:] - x1[:-1]) ** 2 + (y0[1:] - y1[:-1]) ** 2  # start vs the previous move's end
@@ -683,3 +707,108 @@ def _outer_loops(moves: list[np.ndarray], dz: float, tol_mm: float) -> tuple[dic
         else:
             loops[-1 - k] = [lp for lp, _ in items]  # an overhang-only layer: see boundary_loops
     return loops, n_open
+
+
+class _PathHeights:
+    """The smallest `;HEIGHT:` path height of each marker layer's part paths (and support paths).
+
+    That is the layer's own height: PrusaSlicer's `;HEIGHT:` right after `;LAYER_CHANGE` is the
+    step from the previous layer in file order, which interleaved support layers make smaller
+    than the object layer's, and bridges carry larger path heights.
+    """
+
+    def __init__(self):
+        self.part: dict[int, float] = {}
+        self.support: dict[int, float] = {}
+
+    def feed(self, layer: np.ndarray, height: np.ndarray, part: np.ndarray, support: np.ndarray) -> None:
+        """One block: (m,) marker layers (non-decreasing), path heights and the part / support masks."""
+        for mask, out in ((part, self.part), (support, self.support)):
+            sel = np.flatnonzero(mask & np.isfinite(height) & (height > 0) & (layer >= 0))
+            if not len(sel):
+                continue
+            lay = layer[sel]
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(lay)) + 1])
+            for k, h in zip(lay[starts].tolist(), np.minimum.reduceat(height[sel], starts).tolist()):
+                out[k] = min(h, out.get(k, math.inf))
+
+    def per_layer(self, stated: list[float]) -> np.ndarray:
+        """(L,) each marker layer's height: its part paths', else its support paths', else `stated`."""
+        h = np.asarray(stated, np.float64).copy()
+        for src in (self.support, self.part):
+            for k, v in src.items():
+                if k < len(h):
+                    h[k] = v
+        return h
+
+
+def _printed_layers(parser: GcodeParser, heights: _PathHeights, part: np.ndarray, support: np.ndarray,
+                    outer: np.ndarray):
+    """The job's printed layers and the printed layer of every part, support and outer row.
+
+    With layer markers a row's layer is its marker layer (column 6); without, the layers are
+    the distinct extrusion z of part and support, and every row (and outer move) takes the
+    layer of its z. Returns (PrintedLayers, part (m,), support (s,), outer (k,)) int64 arrays;
+    -1 marks a row before the first marker.
+    """
+    s = parser.summary
+    if s.layer_markers:
+        is_part = np.zeros(len(s.layer_z_mm), bool)
+        is_part[np.unique(np.asarray(part[:, 6], np.int64)).clip(0)] = len(part) > 0
+        layers = printed.from_markers(s.layer_z_mm, heights.per_layer(s.layer_height_mm), is_part)
+        return (layers, np.asarray(part[:, 6], np.int64), np.asarray(support[:, 6], np.int64),
+                np.asarray(outer[:, 7], np.int64))
+    ids, layers = printed.from_moves(np.concatenate([np.asarray(part[:, 4], np.float64),
+                                                    np.asarray(support[:, 4], np.float64)]))
+    tops = layers.top_mm
+    near = np.clip(np.searchsorted(tops, np.asarray(outer[:, 4], np.float64) - LAYER_MEET_TOL_MM), 0, max(len(tops) - 1, 0))
+    return layers, ids[: len(part)], ids[len(part):], near.astype(np.int64)
+
+
+def _layer_stats(stats: ToolpathStats, layers: PrintedLayers, part_layer: np.ndarray) -> None:
+    """First and top z, the count of printed layers and the span of their heights (above the first)."""
+    used = np.unique(part_layer)
+    top, base = layers.top_mm[used], layers.base_mm[used]
+    stats.z_first_mm, stats.z_top_mm, stats.print_layers = float(top.min()), float(top.max()), len(used)
+    upper = base > LAYER_MEET_TOL_MM
+    if upper.any():
+        h = (top - base)[upper]
+        stats.min_layer_step_mm, stats.max_layer_step_mm = float(h.min()), float(h.max())
+
+
+def _by_level(rows: np.ndarray, layer: np.ndarray, layers: PrintedLayers, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows grouped by level: (rows sorted by level, offsets (n + 1,)); a row of a layer that fills
+    several levels is in each. The spooled rows are kept as they are when already in order."""
+    if not len(rows):
+        return rows, np.zeros(n + 1, np.int64)
+    idx, level = layers.spread(layer)
+    if idx is not None:
+        rows = np.asarray(rows)[idx]
+    if np.any(np.diff(level) < 0):  # sequential printing: objects one after another
+        order = np.argsort(level, kind="stable")
+        rows, level = np.asarray(rows)[order], level[order]
+    return rows, np.searchsorted(level, np.arange(n + 1), side="left")
+
+
+def _walls_only(loops: dict[int, list[np.ndarray]], layers: PrintedLayers, filler: np.ndarray) -> None:
+    """Drop the loops of printed layers that lay nothing but their outer perimeters.
+
+    Such a layer (a spiral vase's turn, a single-bead wall) encloses no material of its own:
+    the space inside its loop is the cavity of a shell, air that belongs with the outside (a
+    vase is open at the top), not the part's inside.
+    """
+    for key in list(loops):
+        layer = key if key >= 0 else -1 - key
+        if layer >= len(filler) or filler[layer] == 0:
+            del loops[key]
+
+
+def _loops_by_level(loops: dict[int, list[np.ndarray]], layers: PrintedLayers) -> dict[int, list[np.ndarray]]:
+    """Outer loops keyed by printed layer -> by level (each level the layer fills; overhang-only
+    layers keep their key -1 - level)."""
+    out: dict[int, list[np.ndarray]] = {}
+    for key, items in loops.items():
+        layer = key if key >= 0 else -1 - key
+        for level in range(int(layers.first_level[layer]), int(layers.end_level[layer])):
+            out.setdefault(level if key >= 0 else -1 - level, []).extend(items)
+    return out
