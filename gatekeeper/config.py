@@ -48,6 +48,8 @@ __all__ = [
 ]
 
 SIM_PORT_PREFIX = "sim://"
+Units = Literal["mm", "m", "inch", "cm"]  # what one unit of a model file is (models.load.UNITS_MM)
+UpAxis = Literal["x", "y", "z"]
 
 
 class _Strict(BaseModel):
@@ -102,8 +104,8 @@ class AnalysisSettings(_Strict):
     homology: Literal["euler", "ripser"] = "euler"
     persistence: bool = False
     supports: bool = False
-    units: Literal["mm", "m", "inch", "cm"] = "mm"
-    up: Literal["x", "y", "z"] = "z"
+    units: Units = "mm"
+    up: UpAxis = "z"
     timeout_s: float = Field(600.0, gt=0)  # an analysis running longer is stopped and the job failed
     worker_max_jobs: int = Field(50, gt=0)  # the worker process is replaced after this many jobs (bounded memory)
     workers: int | None = Field(None, ge=1)  # processes per analysis; None: one per core (at most 4) for big models

@@ -8,7 +8,7 @@ import importlib
 import pytest
 
 MODULES = ["topology.layers", "topology.homology", "topology.persistence", "topology.mapper",
-           "topology.empty_space", "topology.pipeline", "topology.parallel", "models.mesh_parts", "record_table"]
+           "topology.empty_space", "topology.pipeline", "topology.parallel", "models.mesh_parts", "record_table", "daemon.job_settings"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reason", metavar="TEXT", help="why (required for release; journaled)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--state", action="append", help="list: only jobs in this state (repeatable)")
+    from gatekeeper.daemon.job_settings import add_retry_arguments
+
+    add_retry_arguments(parser)
 
 
 def _when(at: float) -> str:
@@ -34,6 +37,7 @@ def _clip(text: str, width: int) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from gatekeeper.daemon import control
+    from gatekeeper.daemon.job_settings import settings_from_args
     from gatekeeper.errors import GatekeeperError
 
     queue, config = control.open_queue(args.config, args.queue)
@@ -52,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
             return 0
         if args.id is None:
             raise GatekeeperError(f"`gatekeeper jobs {args.action}` needs a job id")
+        settings = settings_from_args(args)
+        if settings.flags() and args.action != "retry":
+            raise GatekeeperError(f"{settings.flags()}: analysis settings apply to `gatekeeper jobs retry`, "
+                                  f"not to {args.action}")
         if args.action == "show":
             job = queue.get(args.id)
             if args.json:
@@ -64,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  reason:   {reason}")
             for warning in job.warnings:
                 print(f"  warning:  {warning}")
+            if job.settings is not None and job.settings.flags():
+                print(f"  settings: {job.settings.flags()}")
             if job.report:
                 print(f"  report:   {queue.root / job.report}")
             if job.last_acked is not None:
@@ -74,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         action = {
             "release": lambda: control.release_job(queue, args.id, args.reason, config=config),
             "hold": lambda: control.hold_job(queue, args.id, args.reason),
-            "retry": lambda: control.retry_job(queue, args.id, args.reason),
+            "retry": lambda: control.retry_job(queue, args.id, args.reason, settings=settings),
             "cancel": lambda: control.cancel_job(queue, args.id, args.reason),
             "remove": lambda: control.remove_job(queue, args.id, args.reason),
         }[args.action]

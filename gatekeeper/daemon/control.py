@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from gatekeeper.config import DaemonConfig, load_config
+from gatekeeper.daemon.job_settings import JobSettings
 from gatekeeper.daemon.queue import JobRecord, Queue, QueueError, TERMINAL_STATES
 
 __all__ = [
@@ -108,14 +109,41 @@ def hold_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str |
                             actor=who or actor(), decision="hold", reasons=[text])
 
 
-def retry_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:
-    """Judge a finished job again from the start (a new analysis)."""
+def retry_job(queue: Queue, job_id: int, reason: str | None = None, *, settings: JobSettings | None = None,
+              who: str | None = None) -> JobRecord:
+    """Judge a finished job again from the start (a new analysis), with a person's settings when given.
+
+    `settings` go over the job's earlier ones and are recorded on it and in the transition's
+    reason ("retried by a person with --units m: ..."). A profile or rule file that does not
+    load is refused here, before the job is queued (GatekeeperError, one line).
+    """
     job = queue.get(job_id)
     _check(job, RETRYABLE, "retry")
     text = " ".join((reason or "").split()) or "retry"
-    return queue.transition(job.id, "queued", f"retried by a person: {text}", expect={job.state},
-                            actor=who or actor(), decision=None, reasons=[], override=None,
-                            last_acked=None, cancel_requested=None)
+    fields = {}
+    if settings is not None and settings.flags():
+        _check_settings(settings)
+        fields["settings"] = settings.over(job.settings)
+        text = f"with {settings.flags()}: {text}"
+    return queue.transition(job.id, "queued", f"retried by a person {text}" if fields else f"retried by a person: {text}",
+                            expect={job.state}, actor=who or actor(), decision=None, reasons=[], override=None,
+                            last_acked=None, cancel_requested=None, **fields)
+
+
+def _check_settings(settings: JobSettings) -> None:
+    """The profile and rule files a retry names must load now, not fail the job later."""
+    if settings.profile is not None:
+        from gatekeeper.profile import load_profile
+
+        load_profile(settings.profile)
+    if settings.rules:
+        from gatekeeper.errors import ConfigError
+        from gatekeeper.rules import load_rule_set
+
+        missing = [r for r in settings.rules if not Path(r).is_file()]
+        if missing:
+            raise ConfigError(f"--rules: no such rule file {missing[0]}")
+        load_rule_set([Path(r) for r in settings.rules])
 
 
 def cancel_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:

@@ -32,6 +32,7 @@ from typing import Iterable, Iterator, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from gatekeeper.daemon.job_bytes import copy_in, hash_file
+from gatekeeper.daemon.job_settings import JobSettings
 from gatekeeper.errors import GatekeeperError
 
 __all__ = [
@@ -144,6 +145,7 @@ class JobRecord(_Model):
     override: str | None = None  # "release" after `gatekeeper jobs release`
     cancel_requested: str | None = None  # the reason, while a cancel waits for the printer thread
     resolution: dict | None = None
+    settings: JobSettings | None = None  # a person's analysis settings for this job (`jobs retry N --units m`)
     transitions: list[Transition] = Field(default_factory=list)
 
     @property
@@ -196,7 +198,7 @@ CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 # JobRecord fields kept in the JSON `data` column (the others are columns of their own).
 _DATA_FIELDS = (
     "files", "decision", "reasons", "warnings", "report", "reports", "release_mode",
-    "last_acked", "lines_total", "override", "cancel_requested", "resolution",
+    "last_acked", "lines_total", "override", "cancel_requested", "resolution", "settings",
 )
 
 

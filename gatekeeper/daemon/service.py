@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gatekeeper.config import SIM_PORT_PREFIX, DaemonConfig
+from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
 from gatekeeper.daemon.printer_runner import PrinterRunner
 from gatekeeper.daemon.queue import JobRecord, Queue, QueueError, StateConflict, split_stem
@@ -371,18 +372,24 @@ class Daemon:
         self._report(job)
         cfg = self.config
         info = self.runner.info
+        mine = job.settings or JobSettings()  # a person's settings for this job win over the config
+
+        def pick(value, configured):
+            return configured if value is None else value
+
         request = JudgeRequest(
             job_id=job.id, name=job.name,
             model_path=_str(self.queue.file_path(job, "model")),
             gcode_path=_str(self.queue.file_path(job, "gcode")),
             reports_prefix=str(self.queue.reports_dir / Path(job.folder).name),
-            profile=cfg.profile, cli_resolution=cfg.resolution.as_cli_dict(),
+            profile=pick(mine.profile, cfg.profile), cli_resolution=cfg.resolution.as_cli_dict(),
             printer_hints=info.resolution_hints() if info is not None else {},
             printer_info=info.model_dump() if info is not None else None,
-            rules=[str(p) for p in cfg.rules], homology=cfg.analysis.homology,
-            persistence=cfg.analysis.persistence, supports=cfg.analysis.supports, units=cfg.analysis.units,
-            up=cfg.analysis.up, reports=list(cfg.analysis.reports), gcode_allow=list(cfg.gcode.allow),
-            toolpaths=cfg.analysis.toolpaths, workers=cfg.analysis.workers,
+            rules=pick(mine.rules, [str(p) for p in cfg.rules]), homology=cfg.analysis.homology,
+            persistence=cfg.analysis.persistence, supports=pick(mine.supports, cfg.analysis.supports),
+            units=pick(mine.units, cfg.analysis.units), up=pick(mine.up, cfg.analysis.up),
+            scale_to_height_mm=mine.scale_to_height_mm, reports=list(cfg.analysis.reports),
+            gcode_allow=list(cfg.gcode.allow), toolpaths=cfg.analysis.toolpaths, workers=cfg.analysis.workers,
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
             sha256={str(self.queue.file_path(job, f)): f.sha256 for f in job.files if f.role in ("model", "gcode")},
         )
@@ -406,7 +413,8 @@ class Daemon:
             job = self._move(result.job_id, "failed", result.reasons[0] if result.reasons else "failed",
                              expect={"analysing"}, **fields)
         elif result.decision == "hold":
-            job = self._move(result.job_id, "held", "; ".join(result.reasons) or "held",
+            fields["reasons"] = retry_hints(result.reasons, result.job_id)
+            job = self._move(result.job_id, "held", "; ".join(fields["reasons"]) or "held",
                              expect={"analysing"}, decision="hold", **fields)
         else:
             current = self.queue.get(result.job_id, transitions=False)

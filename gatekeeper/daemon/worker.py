@@ -50,6 +50,7 @@ class JudgeRequest:
     supports: bool = False
     units: str = "mm"
     up: str = "z"
+    scale_to_height_mm: float | None = None
     reports: list[str] = field(default_factory=lambda: ["json", "html", "png"])
     gcode_allow: list[str] = field(default_factory=list)
     toolpaths: bool = False
@@ -244,7 +245,7 @@ def _analyze(path: Path, resolution, request: JudgeRequest):
     from gatekeeper.analysis import analyze_file
 
     return analyze_file(path, resolution=resolution, units=request.units, up=request.up,
-                        homology=request.homology, persistence=request.persistence, supports=request.supports,
+                        scale_to_height_mm=request.scale_to_height_mm, homology=request.homology, persistence=request.persistence, supports=request.supports,
                         workers=request.workers)
 
 
