@@ -35,6 +35,40 @@ def _clip(text: str, width: int) -> str:
     return text if len(text) <= width else text[: width - 1] + "…"
 
 
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _progress_line(queue, job) -> str | None:
+    """'42.0 % (1200 of 2857 lines), 0:12:03 elapsed, ETA 0:20:00' for a printing stream, else None."""
+    from gatekeeper.daemon.status import job_progress
+
+    progress = job_progress(queue, job) if job.transitions else None
+    if progress is None:
+        return None
+    eta = f"ETA {_duration(progress['eta_s'])} (slicer estimate x {progress['rate']:g})" \
+        if progress["eta_s"] is not None else "no time estimate in the G-code"
+    return (f"{progress['percent']} % ({progress['lines_acked']} of {progress['lines_total']} lines), "
+            f"{_duration(progress['elapsed_s'])} elapsed, {eta}")
+
+
+def _print_printer(queue) -> None:
+    """The printer's state and temperatures as the running daemon last wrote them."""
+    from gatekeeper.daemon.status import read_status
+
+    status = read_status(queue.root)
+    if status is None:
+        return
+    temps = ", ".join(f"{sensor} {t['actual']:.1f}/{t['target'] if t['target'] is not None else '-'} °C"
+                      for sensor, t in status.get("temperatures", {}).items())
+    state = "connected" if status.get("connected") else f"not connected ({status.get('error') or '?'})"
+    print(f"printer {status.get('port')}: {state}; {status.get('firmware') or ''} {status.get('machine_type') or ''}"
+          f"{'; ' + temps if temps else ''}")
+
+
 def run(args: argparse.Namespace) -> int:
     from gatekeeper.daemon import control
     from gatekeeper.daemon.job_settings import settings_from_args
@@ -51,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
             for job in jobs:
                 print(f"{job.id:>5}  {job.state:<14} {job.decision or '-':<8} {_clip(job.name, 24):<24} "
                       f"{_clip(job.reason, 80)}")
+            for job in jobs:
+                if (line := _progress_line(queue, job)) is not None:
+                    print(f"job {job.id} printing: {line}")
+            _print_printer(queue)
             if queue.paused:
                 print("(the queue is paused)")
             return 0
@@ -78,6 +116,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  report:   {queue.root / job.report}")
             if job.last_acked is not None:
                 print(f"  printer acknowledged {job.last_acked} of {job.lines_total} lines")
+            if (line := _progress_line(queue, job)) is not None:
+                print(f"  progress: {line}")
+                _print_printer(queue)
             for t in job.transitions:
                 print(f"  {_when(t.at)}  {t.from_state or '-':>14} -> {t.to_state:<14} {t.actor}: {t.reason}")
             return 0

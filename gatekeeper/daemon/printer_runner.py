@@ -29,6 +29,7 @@ __all__ = ["PrinterRunner"]
 log = logging.getLogger(__name__)
 
 _PROGRESS_EVERY_S = 0.5
+_TEMPERATURE_EVERY_S = 5.0
 
 
 class PrinterRunner(threading.Thread):
@@ -60,6 +61,7 @@ class PrinterRunner(threading.Thread):
         self._cancel_reason = ""
         self._stopping = threading.Event()
         self._next_connect = 0.0
+        self._next_temperature = 0.0
         self._pending_notices = 0
         self._lock = threading.Lock()
         self.retry_after = 0.0  # monotonic time before which the printer takes no job (it was busy)
@@ -120,6 +122,7 @@ class PrinterRunner(threading.Thread):
                 try:
                     action = self._actions.get(timeout=0.1)
                 except queue_mod.Empty:
+                    self._poll_temperature()
                     continue
                 try:
                     self._do(action)
@@ -183,6 +186,18 @@ class PrinterRunner(threading.Thread):
             except PrinterError as exc:
                 log.error("could not make the printer safe after a restart: %s", exc)
         self.first_attempt.set()
+
+    def _poll_temperature(self) -> None:
+        """M105 every few seconds while no job runs, for the status page (a job's own replies report during it)."""
+        now = time.monotonic()
+        if not self.connected or self.current_job is not None or now < self._next_temperature:
+            return
+        self._next_temperature = now + _TEMPERATURE_EVERY_S
+        try:
+            self.link.command("M105")
+        except PrinterError as exc:
+            log.warning("the printer did not answer M105: %s", exc)
+            self._lost_link()
 
     def _close_link(self) -> None:
         if self.link is not None:

@@ -290,6 +290,7 @@ class PrinterLink:
         self._events: queue.Queue = queue.Queue()
         self._pushback: deque = deque()
         self._recent: deque[str] = deque(maxlen=40)  # last reply lines, for error messages
+        self.temperature: tuple[float, protocol.Temperature] | None = None  # (unix time, last report), for status
         self._closed = False
         self._disconnect_reason: str | None = None
         self._halted: str | None = None  # the fatal text, until the printer resets
@@ -479,7 +480,11 @@ class PrinterLink:
                     continue
                 self._recent.append(raw)
                 log.debug("%s < %s", self.port, raw)
-                self._events.put((raw, protocol.parse_reply(raw)))
+                reply = protocol.parse_reply(raw)
+                report = reply if isinstance(reply, protocol.Temperature) else getattr(reply, "temperature", None)
+                if report is not None:
+                    self.temperature = (time.time(), report)
+                self._events.put((raw, reply))
 
     def _next_event(self, deadline: float):
         """The next (text, reply) before `deadline`, or None. Raises on reset, disconnect, fatal."""
