@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "queue": ("gatekeeper.commands.queue", "pause or start the queue"),
     "printer": ("gatekeeper.commands.printer", "talk to a printer: info, print a G-code file, clear the bed"),
     "simulate": ("gatekeeper.commands.simulate", "run a simulated Marlin-like printer on a pseudo-terminal"),
+    "http": ("gatekeeper.commands.http", "the web page and API: make, list or remove named API keys"),
     "demo": ("gatekeeper.commands.demo", "the embedded default: a sample queue judged against the simulated printer"),
     "bench": ("gatekeeper.commands.bench", "measure load and analysis speed against baselines"),
 }

@@ -43,6 +43,8 @@ __all__ = [
     "AnalysisSettings",
     "NotifySettings",
     "GcodeSettings",
+    "HttpSettings",
+    "split_listen",
     "load_config",
     "config_from_text",
 ]
@@ -133,6 +135,33 @@ class GcodeSettings(_Strict):
     allow: list[str] = Field(default_factory=list)  # forbidden commands this site allows (e.g. "M500")
 
 
+def split_listen(text: str) -> tuple[str, int]:
+    """("127.0.0.1", 5000) for "5000", ("0.0.0.0", 80) for "0.0.0.0:80", ("::1", 5000) for "[::1]:5000".
+
+    Port 0 takes any free port (tests). The host defaults to 127.0.0.1: the web page and API reach other machines only when asked.
+    """
+    host, sep, port = str(text).strip().rpartition(":")
+    host = host.strip("[]") if sep else "127.0.0.1"
+    if not port.isdigit() or not 0 <= int(port) < 65536 or (sep and not host):
+        raise ValueError(f"{text!r} is not PORT or HOST:PORT (e.g. 127.0.0.1:5000)")
+    return host, int(port)
+
+
+class HttpSettings(_Strict):
+    """The daemon's web page and HTTP API (docs/http.md); off unless `listen` is set."""
+
+    listen: str | None = None  # "PORT" or "HOST:PORT"; the host defaults to 127.0.0.1
+    max_upload_mb: float = Field(200.0, gt=0)  # a larger upload is refused (413) before it lands in incoming/
+    session_hours: float = Field(12.0, gt=0)  # a page login lasts this long
+
+    @field_validator("listen")
+    @classmethod
+    def _host_port(cls, value: str | None) -> str | None:
+        if value is not None:
+            split_listen(value)
+        return value
+
+
 class DaemonConfig(_Strict):
     """Everything `gatekeeper watch` needs; paths in a file are relative to the file's folder."""
 
@@ -145,6 +174,7 @@ class DaemonConfig(_Strict):
     analysis: AnalysisSettings = Field(default_factory=AnalysisSettings)
     notify: NotifySettings = Field(default_factory=NotifySettings)
     gcode: GcodeSettings = Field(default_factory=GcodeSettings)
+    http: HttpSettings = Field(default_factory=HttpSettings)
     source: str | None = Field(None, exclude=True)  # the file it was read from (not a key of the file)
 
     @property
@@ -161,7 +191,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         The TOML file; None = defaults only.
     overrides : dict or None
         Flat overrides from the command line: ``queue``, ``port``, ``profile``, ``rules``
-        (a list of paths); None values are ignored. They are relative to the working directory.
+        (a list of paths), ``http`` (HOST:PORT); None values are ignored. They are relative to the working directory.
 
     Returns
     -------
@@ -231,4 +261,10 @@ def _apply_overrides(config: DaemonConfig, overrides: dict[str, Any]) -> DaemonC
         config.profile = str(overrides["profile"])
     if overrides.get("rules"):
         config.rules = [Path(p).expanduser() for p in overrides["rules"]]
+    if overrides.get("http") is not None:
+        try:
+            split_listen(overrides["http"])
+        except ValueError as exc:
+            raise ConfigError(f"--http: {exc}") from None
+        config.http.listen = str(overrides["http"])
     return config

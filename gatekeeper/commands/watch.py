@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="printer port: a device (/dev/ttyACM0), a pyserial URL, or sim:// for the simulator")
     parser.add_argument("--profile", metavar="NAME", help="printer profile name or TOML file")
     parser.add_argument("--rules", metavar="FILE", action="append", help="rule file (repeatable)")
+    parser.add_argument("--http", metavar="HOST:PORT",
+                        help="serve the web page and API (docs/http.md); the host defaults to 127.0.0.1")
     parser.add_argument("--once", action="store_true",
                         help="process what is in incoming/ and exit when the queue is idle")
     parser.add_argument("--quiet", action="store_true", help="log warnings and errors only")
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from gatekeeper.daemon.service import Daemon
 
     config = load_config(args.config, {"queue": args.queue, "port": args.port, "profile": args.profile,
-                                       "rules": args.rules})
+                                       "rules": args.rules, "http": args.http})
     with logging_to_stdout(args.quiet):
         daemon = Daemon(config, once=args.once)  # ConfigError without a port: exit 2 with the message
         return daemon.run()

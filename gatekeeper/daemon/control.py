@@ -172,12 +172,12 @@ def remove_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str
     return removed
 
 
-def pause_queue(queue: Queue, reason: str | None = None) -> None:
-    queue.set_paused(True, reason=" ".join((reason or "").split()) or "paused by a person", actor=actor())
+def pause_queue(queue: Queue, reason: str | None = None, *, who: str | None = None) -> None:
+    queue.set_paused(True, reason=" ".join((reason or "").split()) or "paused by a person", actor=who or actor())
 
 
-def start_queue(queue: Queue, reason: str | None = None) -> None:
-    queue.set_paused(False, reason=" ".join((reason or "").split()) or "started by a person", actor=actor())
+def start_queue(queue: Queue, reason: str | None = None, *, who: str | None = None) -> None:
+    queue.set_paused(False, reason=" ".join((reason or "").split()) or "started by a person", actor=who or actor())
 
 
 def clear_bed(queue: Queue, reason: str | None = None, *, who: str | None = None) -> list[JobRecord]:

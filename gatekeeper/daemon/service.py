@@ -34,6 +34,7 @@ from gatekeeper.config import SIM_PORT_PREFIX, DaemonConfig
 from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
 from gatekeeper.daemon.printer_runner import PrinterRunner
+from gatekeeper.daemon.status import StatusPublisher, printer_status
 from gatekeeper.daemon.queue import JobRecord, Queue, QueueError, StateConflict, split_stem
 from gatekeeper.daemon.watcher import IncomingWatcher
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
@@ -111,6 +112,8 @@ class Daemon:
         self._own_worker = worker is None
         self.watcher: IncomingWatcher | None = None
         self.notifier: Notifier | None = None
+        self.http = None  # gatekeeper.http.server.HttpServer when [http] listen is set
+        self._status: StatusPublisher | None = None
         self._groups: dict[str, _Group] = {}
         self._stopping = threading.Event()
         self._stop_reason = "the gatekeeper service stopped"
@@ -187,8 +190,11 @@ class Daemon:
         self._take_lock()
         for note in self.queue.reconcile():
             log.warning("start-up: %s", note)
+        if cfg.http.listen:
+            self._start_http()
         self.notifier = Notifier(cfg.notify, self.queue.root)
         self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._finished)
+        self._status = StatusPublisher(self.queue.root, self.runner)
         self._recover()
         if self._own_worker:
             self.worker = AnalysisWorker(timeout_s=cfg.analysis.timeout_s, max_jobs=cfg.analysis.worker_max_jobs)
@@ -202,7 +208,22 @@ class Daemon:
         log.info("watching %s, printer %s%s", self.queue.incoming, cfg.printer.port,
                  " (queue paused)" if self.queue.paused else "")
 
+    def _start_http(self) -> None:
+        from gatekeeper.http.server import HttpServer
+
+        self.http = HttpServer(self.config, status=lambda: printer_status(self.runner) if self.runner else None)
+        try:
+            self.http.start()
+        except GatekeeperError:
+            self.http = None
+            self._close()
+            raise
+
     def _close(self) -> None:
+        if self.http is not None:
+            self.http.stop()
+        if self._status is not None:
+            self._status.close()
         if self.watcher is not None:
             self.watcher.stop()
         if self.runner is not None:
@@ -260,7 +281,8 @@ class Daemon:
     # -- one tick of the main loop ----------------------------------------------------------------
 
     def _tick(self) -> None:
-        for step in (self._ingest, self._collect, self._analyse, self._check_sd_jobs, self._release, self._requests):
+        for step in (self._ingest, self._collect, self._analyse, self._check_sd_jobs, self._release, self._requests,
+                     self._status.tick):
             try:
                 step()
             except Exception:  # noqa: BLE001 - the loop must go on; the cause is in the log
