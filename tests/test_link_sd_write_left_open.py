@@ -8,7 +8,8 @@ import pytest
 
 import gatekeeper.printer  # noqa: F401 - registers sim://
 from gatekeeper.errors import PrinterError
-from gatekeeper.printer.jobs import list_sd, make_safe, release_sd
+from gatekeeper.printer.jobs import list_sd, release_sd
+from gatekeeper.printer.safety import make_safe
 from gatekeeper.printer.link import PrinterLink
 from gatekeeper.printer.protocol import SD_DONE_SAVING
 from gatekeeper.printer.query import query_printer

@@ -146,8 +146,9 @@ def test_ctrl_c_during_print_makes_the_printer_safe(simulate, env, tmp_path):
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
-    assert "interrupted; the printer was made safe" in err
+    assert "interrupted; printer made safe (" in err and "M105 confirms hotend" in err
     received = [line.split(" ", 1)[1].rsplit("*", 1)[0] for line in
                 transcript.read_text(encoding="latin-1").splitlines() if line.startswith("N") and " " in line]
-    assert received[-7:] == ["M104 S0", "M140 S0", "M107", "G91", "G1 Z10 F600", "G90", "M84"]
+    # renumbered first (a fresh framing), then the sequence, then the report that confirms it
+    assert received[-9:] == ["M110 N0", "M104 S0", "M140 S0", "M107", "G91", "G1 Z10 F600", "G90", "M84", "M105"]
     assert "M110 N0" in received[-9:]  # renumbered first: nothing of the job was replayed after the stop

@@ -119,8 +119,9 @@ def _describe(info) -> str:
 
 
 def _print(args: argparse.Namespace) -> int:
-    from gatekeeper.printer.jobs import file_line_of, make_safe, read_gcode_program
+    from gatekeeper.printer.jobs import file_line_of, read_gcode_program
     from gatekeeper.printer.link import PrinterLinkError, PrinterUnavailable
+    from gatekeeper.printer.safety import make_safe_and_confirm
 
     try:
         commands, file_lines = read_gcode_program(args.file)
@@ -138,20 +139,15 @@ def _print(args: argparse.Namespace) -> int:
     with link:
         try:
             result = link.stream(commands, total=len(commands), progress=bar)
-        except PrinterLinkError as exc:
+        except PrinterLinkError as exc:  # whatever stopped it: renumber, make safe, confirm (printer/safety.py)
             bar.close()
             where = file_line_of(file_lines, exc.last_acked)
+            safe = make_safe_and_confirm(link).summary
             return _fail(f"printing {args.file} failed after line {exc.last_acked} of {len(commands)} was "
-                         f"acknowledged (file line {where}): {exc}", EXIT_FAILED)
-        except KeyboardInterrupt:  # Ctrl-C: the stream stops where it is; renumber, then make it safe
+                         f"acknowledged (file line {where}): {exc}; {safe}", EXIT_FAILED)
+        except KeyboardInterrupt:  # Ctrl-C: the stream stops where it is; the same
             bar.close()
-            try:
-                link.resync()
-                make_safe(link)
-                safe = "the printer was made safe (heaters and fan off, Z lifted, motors off)"
-            except GatekeeperError as exc:
-                safe = f"making the printer safe failed: {exc}"
-            print(f"gatekeeper printer: interrupted; {safe}", file=sys.stderr)
+            print(f"gatekeeper printer: interrupted; {make_safe_and_confirm(link).summary}", file=sys.stderr)
             return 130
         bar.close()
     print(f"printed {args.file}: {result.lines_acked}/{len(commands)} lines acknowledged in {result.seconds:.1f} s "

@@ -8,8 +8,10 @@ process never delays a line of a stream, and a stream never waits for an analysi
 Journal rules kept here: a job is `releasing` before its first line is sent, `printing`
 while lines go out (progress journaled twice a second), and `awaiting_clear` (or `done`)
 only after the ok of the final M400. Any failure mid-stream journals the job as
-`interrupted` at the last acknowledged line; the printer is made safe whenever the link
-still answers.
+`interrupted` at the last acknowledged line. Whatever stopped a stream, the printer is made
+safe on a fresh framing and the result confirmed by M105 (printer/safety.py) before the job's
+reason is written, which says which; a printer that could not be confirmed safe is said so in
+the log (error), the job's reason and its notification, and is tried again at the next connect.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ class PrinterRunner(threading.Thread):
         self.mismatch: str | None = None  # why no job may be released to this printer
         self.connect_error: str | None = None
         self.first_attempt = threading.Event()
-        self.make_safe_on_connect = False  # a stream was in flight when the daemon died
+        self.make_safe_on_connect = False  # a stream was in flight when the daemon died, or the last make-safe failed
+        self._unsafe_job: int | None = None  # the job whose stop left the printer unconfirmed
         self.current_job: int | None = None
         self._actions: queue_mod.Queue = queue_mod.Queue()
         self._cancel = threading.Event()
@@ -152,7 +155,6 @@ class PrinterRunner(threading.Thread):
     # -- connection ----------------------------------------------------------------------------
 
     def _connect(self) -> None:
-        from gatekeeper.printer.jobs import make_safe
         from gatekeeper.printer.link import PrinterLink
         from gatekeeper.printer.query import query_printer
 
@@ -178,13 +180,12 @@ class PrinterRunner(threading.Thread):
             self.mismatch = None
         log.info("printer %s connected: %s %s, machine type %s", self.settings.port, info.firmware_name,
                  info.firmware_version or "", info.machine_type)
-        if self.make_safe_on_connect:
+        if self.make_safe_on_connect:  # a stream was in flight when gatekeeper stopped, or a make-safe failed
             self.make_safe_on_connect = False
-            try:
-                done = make_safe(self.link)
-                log.warning("a stream was in flight when gatekeeper stopped: printer made safe (%s)", ", ".join(done))
-            except PrinterError as exc:
-                log.error("could not make the printer safe after a restart: %s", exc)
+            job_id = self._unsafe_job
+            text = self._make_safe(job_id)
+            if job_id is not None:
+                self.queue.note(job_id, f"on reconnecting: {text}")
         self.first_attempt.set()
 
     def _poll_temperature(self) -> None:
@@ -329,9 +330,8 @@ class PrinterRunner(threading.Thread):
             return
         except PrinterError as exc:
             last = getattr(exc, "last_acked", self._acked)
-            reason = f"interrupted at line {last} of {total}: {exc}"
+            reason = f"interrupted at line {last} of {total}: {exc}; {self._make_safe(job.id, exc)}"
             self._finish(job, "interrupted", reason, reasons=[reason], last_acked=last)
-            self._safe_after_failure(exc)
             return
         if result.cancelled or result.lines_acked < total:
             self._stopped(job, result.lines_acked, total)
@@ -342,30 +342,35 @@ class PrinterRunner(threading.Thread):
 
     def _stopped(self, job: JobRecord, acked: int, total: int | None) -> None:
         """A cancel (person or SIGTERM) stopped the stream after the acknowledged line."""
-        from gatekeeper.printer.jobs import make_safe
-
         reason = self._cancel_reason or "stopped"
-        try:
-            made = make_safe(self.link)
-            safe = "printer made safe (" + ", ".join(made) + ")"
-        except PrinterError as exc:
-            safe = f"the printer could not be made safe: {exc}"
-            self._lost_link()
+        safe = self._make_safe(job.id)
         state = "cancelled" if reason.startswith("cancelled") else "interrupted"
         text = f"{reason}: interrupted at line {acked} of {total}; {safe}"
         self._finish(job, state, text, reasons=[text], last_acked=acked, cancel_requested=None)
 
-    def _safe_after_failure(self, exc: PrinterError) -> None:
-        from gatekeeper.printer.jobs import make_safe
+    def _make_safe(self, job_id: int | None, exc: PrinterError | None = None) -> str:
+        """Renumber, make safe, confirm with M105 (printer/safety.py); the sentence for the job's reason.
+
+        Unconfirmed (halted, disconnected, silent, a heater still set) is logged as an error, the
+        link is dropped and the make-safe is tried again at the next connect.
+        """
         from gatekeeper.printer.link import PrinterDisconnected
+        from gatekeeper.printer.safety import SafeState, make_safe_and_confirm
 
         if isinstance(exc, PrinterDisconnected) or not self.connected:
+            state = SafeState((), False, f"the printer is not connected ({exc or self.connect_error or 'no link'}); "
+                                         "it will be made safe when it reconnects")
+        else:
+            state = make_safe_and_confirm(self.link)
+        if state.confirmed:
+            log.info("printer %s: %s", self.settings.port, state.summary)
+            self._unsafe_job = None
+        else:
+            log.error("printer %s%s: %s", self.settings.port, f" (job {job_id})" if job_id else "", state.summary)
             self._lost_link()
-            return
-        try:
-            make_safe(self.link)
-        except PrinterError:
-            self._lost_link()
+            self.make_safe_on_connect = True
+            self._unsafe_job = job_id
+        return state.summary
 
     def _release_sd(self, job: JobRecord, gcode) -> None:
         from gatekeeper.printer.jobs import list_sd, make_sd_name, release_sd
@@ -379,16 +384,15 @@ class PrinterRunner(threading.Thread):
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return
         except PrinterError as exc:
-            reason = f"the SD upload failed, nothing was started: {exc}"
+            reason = f"the SD upload failed, nothing was started: {exc}; {self._make_safe(job.id, exc)}"
             self._finish(job, "failed", reason, reasons=[reason])
-            self._safe_after_failure(exc)
             return
         job = self.queue.transition(job.id, "printing", f"SD print of {sd_name} started (M23 + M24)",
                                     expect={"releasing"})
         self._watch_sd(job)
 
     def _watch_sd(self, job: JobRecord) -> None:
-        from gatekeeper.printer.jobs import make_safe, sd_printing
+        from gatekeeper.printer.jobs import sd_printing
 
         while True:
             if self._cancel.wait(self.settings.sd_poll_s):
@@ -396,10 +400,11 @@ class PrinterRunner(threading.Thread):
                 if reason.startswith("cancelled"):
                     try:
                         self.link.command("M524")  # abort the SD print
-                        make_safe(self.link)
+                        reason += ": SD print aborted with M524"
                     except PrinterError as exc:
-                        reason += f" (the printer did not confirm: {exc})"
-                    self._finish(job, "cancelled", f"{reason}: SD print aborted with M524", reasons=[reason])
+                        reason += f" (M524 was not acknowledged: {exc})"
+                    reason += f"; {self._make_safe(job.id)}"
+                    self._finish(job, "cancelled", reason, reasons=[reason])
                 # a stopping daemon leaves an SD print running: it is the printer's own; the restart watches it
                 return
             try:

@@ -1,4 +1,4 @@
-"""Printer-side job actions: release (stream, SD upload + start, handoff), hold notice, make safe.
+"""Printer-side job actions: release (stream, SD upload + start, handoff), hold notice.
 
 The daemon decides; these functions only speak G-code over a PrinterLink. The rules they
 keep:
@@ -9,8 +9,8 @@ keep:
 - an SD release uploads the analysed file itself (M28 ... M29), checks the upload in the
   card's own listing (M20: the name, and the size the firmware recorded) and only then
   selects and starts it (M23 + M24) — a file that is not the one uploaded is never started;
-- make_safe sends only what needs no homing: heaters and fan off, a relative Z lift,
-  motors off.
+
+Making a printer safe after a stream is printer/safety.py.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LCD_WIDTH",
-    "SAFE_LIFT_MM",
     "sanitize_lcd_text",
     "lcd_notice",
     "make_sd_name",
@@ -47,12 +46,10 @@ __all__ = [
     "list_sd",
     "hold_notice",
     "handoff_notice",
-    "make_safe",
     "sd_printing",
 ]
 
 LCD_WIDTH = 20  # characters per line of a 20x4 character LCD (Marlin's REPRAP_DISCOUNT_SMART_CONTROLLER)
-SAFE_LIFT_MM = 10.0  # relative Z lift of make_safe: clears the part, small enough to stay inside most Z ranges
 
 # Characters a G-code line or the firmware's parser treats specially: ';' starts a comment,
 # '*' a checksum, '(' ')' comments on some firmwares, '\\' escapes on Klipper; '"' quotes.
@@ -415,42 +412,6 @@ def handoff_notice(link: "PrinterLink", job_name: str, *, width: int = LCD_WIDTH
     text = lcd_notice("Ready:", job_name, width)
     link.command(f"M117 {text}")
     return text
-
-
-def make_safe(link: "PrinterLink", *, lift_mm: float = SAFE_LIFT_MM, extruders: int = 1) -> list[str]:
-    """Heaters off, fan off, lift Z by `lift_mm` (relative, no homing needed), motors off.
-
-    Each command is tried even when an earlier one failed (a reset printer may refuse the
-    first line, then take the rest); returns the commands the printer acknowledged.
-
-    Raises
-    ------
-    PrinterError
-        When none was acknowledged (the last error).
-    """
-    from gatekeeper.printer.link import PrinterDisconnected, PrinterReset
-
-    heaters = [f"M104 T{tool} S0" for tool in range(extruders)] if extruders > 1 else ["M104 S0"]
-    commands = [*heaters, "M140 S0", "M107", "G91", f"G1 Z{lift_mm:g} F600", "G90", "M84"]
-    done: list[str] = []
-    last_error: PrinterError | None = None
-    for command in commands:
-        for _attempt in range(2):  # a reset is reported once; the link then resynchronises
-            try:
-                link.command(command)
-                done.append(command)
-                break
-            except PrinterDisconnected:
-                raise
-            except PrinterReset as exc:
-                last_error = exc
-                continue
-            except PrinterError as exc:
-                last_error = exc
-                break
-    if not done and last_error is not None:
-        raise last_error
-    return done
 
 
 # Prusa MK3S M27 (Firmware/cardreader.cpp CardReader::getStatus) while paused: no byte counts,

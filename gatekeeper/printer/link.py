@@ -452,6 +452,9 @@ class PrinterLink:
             except _Stop as stop:
                 if stop.kind != "reset":
                     raise self._error(stop, last_acked=0, line_no=None, during="resynchronising") from None
+            if self._halted:  # (a start banner seen in the drain has cleared it: the board rebooted)
+                raise PrinterHalted(f"the printer halted earlier ({self._halted}); it takes nothing until it is "
+                                    "reset; nothing was sent", self.port)
             self._resync()
 
     # -- the reader -------------------------------------------------------------------------
@@ -717,12 +720,20 @@ class PrinterLink:
         self._printer_cancel = self._printer_paused = False
         try:
             self._numbered_loop(state, commands, collect, timeout_s, total, progress, cancel, verify)
+        # Whatever stops it, the firmware and the history may no longer agree on the next line
+        # (one numbered but never sent, one refused for ever): the next operation renumbers
+        # first (M110 N0), so make-safe lines never inherit a broken framing.
         except protocol.FramingError as exc:
+            self._needs_sync = True
             raise PrinterLinkError(f"{exc.problem}; stopped after line {state.acked_count} was acknowledged",
                                    self.port, last_acked=state.acked_count, line_no=state.acked_no) from None
         except _Stop as stop:
+            self._needs_sync = True
             raise self._error(stop, last_acked=state.acked_count, line_no=state.acked_no, total=total,
                               command=self._history.get(state.inflight) if state.inflight else None) from None
+        except BaseException:  # KeyboardInterrupt, a progress callback's error: a line may be in flight
+            self._needs_sync = True
+            raise
         return StreamResult(lines_acked=state.acked_count, resends=state.resends, recoveries=state.recoveries,
                             total=total, cancelled=state.cancelled, seconds=time.monotonic() - started,
                             last_line_no=state.acked_no if state.acked_count else None,

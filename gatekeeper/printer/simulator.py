@@ -215,7 +215,11 @@ class VirtualPrinter:
 
         Klipper (klippy/gcode.py _handle_shutdown) only says ``// Klipper state: Shutdown`` when it
         shuts down; the reason comes with the refusal of each later command (`_klipper_refuse`).
+        Both switch the heaters off (Marlin/src/MarlinCore.cpp kill(): disable_all_heaters();
+        Klipper's MCU drives every output to its shutdown value).
         """
+        self.heaters.hotend.set_target(0.0)
+        self.heaters.bed.set_target(0.0)
         if self.identity.style == "klipper":
             self._shutdown_reason = reason
             self.send(p.KLIPPER_INFO_PREFIX + p.KLIPPER_STATE_SHUTDOWN)

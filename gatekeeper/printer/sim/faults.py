@@ -10,6 +10,8 @@ reset_at:N       the board resets when line N arrives (not executed): a fresh ``
 disconnect_at:N  the USB link goes away when line N arrives (not executed)
 fatal_at:N       thermal runaway at line N (not executed): the firmware kills itself and
                  answers nothing more until it is reset
+garble_at:N      the numbered line N arrives damaged every time it is sent (a line the
+                 firmware always misreads), so its resend requests repeat until the host gives up
 slow:S           every ok is sent S seconds late
 
 On Klipper, which checks no line numbers (hosts send it plain lines), N of reset_at,
@@ -23,6 +25,7 @@ lines arrive: the same seed and the same host traffic give the same faults.
 from __future__ import annotations
 
 import random
+import re
 from dataclasses import dataclass, fields
 
 from gatekeeper.errors import GatekeeperError
@@ -30,11 +33,12 @@ from gatekeeper.errors import GatekeeperError
 __all__ = ["FaultPlan", "FaultInjector", "FaultSpecError", "corrupt_one_byte"]
 
 _RATES = ("corrupt", "drop_ok")
-_LINES = ("reset_at", "disconnect_at", "fatal_at")
+_LINES = ("reset_at", "disconnect_at", "fatal_at", "garble_at")
 _SECONDS = ("slow",)
 # A corrupted byte never becomes a line ending: that would split the line in two, a different
 # fault (and one Marlin cannot always catch: the second half is an unnumbered, unchecked line).
 _LINE_ENDINGS = (10, 13)
+_NUMBERED = re.compile(rb" *N(\d+)")
 
 
 class FaultSpecError(GatekeeperError):
@@ -50,6 +54,7 @@ class FaultPlan:
     reset_at: int | None = None
     disconnect_at: int | None = None
     fatal_at: int | None = None
+    garble_at: int | None = None
     slow: float = 0.0
 
     @classmethod
@@ -114,7 +119,11 @@ class FaultInjector:
 
     def corrupt(self, raw: bytes) -> bytes:
         """The line as the firmware receives it (a numbered line is corrupted at the plan's rate)."""
-        if self.plan.corrupt <= 0 or not raw.lstrip(b" ").startswith(b"N"):
+        numbered = _NUMBERED.match(raw)
+        if numbered and self.plan.garble_at is not None and int(numbered.group(1)) == self.plan.garble_at:
+            self.corrupted_lines += 1
+            return corrupt_one_byte(raw, self._corrupt_rng)
+        if self.plan.corrupt <= 0 or not numbered:
             return raw
         if self._corrupt_rng.random() >= self.plan.corrupt:
             return raw
