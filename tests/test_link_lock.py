@@ -95,7 +95,7 @@ def test_the_lock_file_is_never_held_twice_while_holders_come_and_go(tmp_path):
     import threading
     import time
 
-    from gatekeeper.printer.link import _PortLock
+    from gatekeeper.printer.port import PortLock
 
     holders, most, taken = [0], [0], [0]
     guard = threading.Lock()
@@ -103,7 +103,7 @@ def test_the_lock_file_is_never_held_twice_while_holders_come_and_go(tmp_path):
     def contend():
         for _ in range(300):
             try:
-                lock = _PortLock("socket://printer.local:23")
+                lock = PortLock("socket://printer.local:23")
             except PrinterPortBusy:
                 continue
             with guard:

@@ -8,29 +8,9 @@ with a message naming the holder. Opening resets most USB boards (DTR), so the l
 the ``start`` banner (or a quiet period) and then sends ``M110 N0``; a long-lived owner (the
 daemon) opens once and keeps the link.
 
-Lines are numbered and checksummed (protocol.frame) and one is in flight at a time. The rules
-that keep every line executed exactly once, in order:
-
-- ``Resend: n`` replays line n from the history. On Marlin 2.x an ``ok`` follows every resend
-  request and belongs to the error, not to a line; other firmwares send none. The link learns
-  which from the first resend requests (an ``ok`` that arrives before the replayed line is
-  written belongs to the error; two agreeing observations decide) and from then swallows
-  exactly the one ``ok`` after each resend request, or none. With ADVANCED_OK the ``ok N<line>``
-  says it outright. More than `max_resends` requests for one line end in ResendLoop.
-- A lost ``ok`` (nothing within the timeout; ``busy:`` extends it) is recovered by asking the
-  firmware which line it expects: a probe ``N0 M105`` carries a number that can never be the
-  next one, so the firmware rejects it unexecuted and answers ``Resend: <last executed + 1>``.
-  If that is the line after the one in flight, it was executed; otherwise it is replayed. A
-  line is never renumbered, so the firmware's own line check refuses any duplicate.
-- Every stream ends by the same probe: the firmware itself confirms the last line number.
-- Klipper ignores line numbers and checksums and never asks for a resend: on Klipper lines are
-  sent plain, nothing is ever resent, and a missing ``ok`` ends in PrinterTimeout.
-- A fatal error, a ``start`` banner mid-stream (the board reset and forgot everything) or a
-  disconnect stops at once with an error naming the last acknowledged line; nothing more is
-  sent, and a halted printer gets nothing until it has reset.
-- The printer's host action commands are obeyed between lines: ``//action:cancel`` (its LCD's
-  cancel) ends the stream after the acknowledged line, ``//action:pause`` holds the next line
-  until ``//action:resume``.
+Lines are numbered and checksummed, one in flight at a time, resent on request and recovered
+after a lost ok: printer/streaming.py says how. The port and its lock are printer/port.py, the
+errors printer/link_errors.py.
 
 Every wait has a timeout; a reader thread turns reply lines into protocol.Reply events; the
 public methods are serialised by a lock, so several threads may share one link.
@@ -38,34 +18,22 @@ public methods are serialised by a lock, so several threads may share one link.
 
 from __future__ import annotations
 
-import fcntl
-import hashlib
 import logging
-import os
 import queue
-import re
-import tempfile
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Callable, Iterable
 
 import serial
 
-from gatekeeper.errors import PrinterError
-from gatekeeper.gcode.words import read_word
 from gatekeeper.printer import protocol
-from gatekeeper.printer.protocol import (
-    Action,
-    Busy,
-    Error,
-    KlipperError,
-    Ok,
-    Resend,
-    Start,
-)
+from gatekeeper.printer.link_errors import (PrinterDisconnected, PrinterHalted, PrinterLinkError, PrinterNoAnswer,
+                                            PrinterPortBusy, PrinterRefused, PrinterReset, PrinterTimeout,
+                                            PrinterUnavailable, ResendLoop, Stop, StreamResult)
+from gatekeeper.printer.port import PortLock, by_id_hint, open_serial
+from gatekeeper.printer.protocol import Action, Error, KlipperError, Ok, Resend, Start
+from gatekeeper.printer.streaming import LONG_COMMANDS, StreamEngine
 
 __all__ = [
     "PrinterLink",
@@ -85,194 +53,14 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Commands that may take minutes before their ok (homing, probing, heating, waiting for moves
-# or a person). On numbered lines the answer to a recovery probe sent during them may take
-# that long; on Klipper (no probes) their ok may.
-LONG_COMMANDS = frozenset({"G28", "G29", "G30", "G33", "G34", "G4", "G76", "M0", "M1", "M109", "M190", "M191",
-                           "M303", "M400", "M600", "M226", "M48", "G35"})
-_PROBE_COMMAND = "M105"  # harmless should a corrupted probe ever be executed
-_PROBE_LINE = 0  # never "last line + 1" after M110 N0, so always rejected, never executed
-_HISTORY = 1024  # lines kept for replay; Marlin only ever asks for the last few
-
-
-# --- errors ----------------------------------------------------------------------------------
-
-class PrinterLinkError(PrinterError):
-    """A link failure. `last_acked` counts the lines of the current stream the printer
-    acknowledged (0 when none, or outside a stream); `line_no` is the wire line number."""
-
-    def __init__(self, problem: str, port: str | None = None, *, last_acked: int = 0, line_no: int | None = None):
-        super().__init__(problem, port)
-        self.last_acked = int(last_acked)
-        self.line_no = line_no
-
-
-class PrinterUnavailable(PrinterLinkError):
-    """The port cannot be opened (no such device, no permission, a bad URL)."""
-
-
-class PrinterPortBusy(PrinterUnavailable):
-    """Another program (or another link in this process) holds the printer."""
-
-
-class PrinterNoAnswer(PrinterUnavailable):
-    """The port opened, but nothing answered the handshake (wrong baud rate, not a printer)."""
-
-
-class PrinterReset(PrinterLinkError):
-    """The printer reset (``start`` banner): it has forgotten line numbers, positions, heaters."""
-
-
-class PrinterDisconnected(PrinterLinkError):
-    """The port went away (cable, power, the link was closed)."""
-
-
-class PrinterHalted(PrinterLinkError):
-    """The firmware stopped (kill(), thermal protection, Klipper shutdown) and needs a reset."""
-
-
-class PrinterRefused(PrinterLinkError):
-    """The firmware refused a command (Klipper ``!!``): the stream stops there."""
-
-
-class ResendLoop(PrinterLinkError):
-    """The printer asked for the same line more than `max_resends` times (a noisy cable, wrong baud)."""
-
-
-class PrinterTimeout(PrinterLinkError):
-    """No ok and no answer to the recovery probe within the timeout."""
-
-
-@dataclass
-class StreamResult:
-    """What a stream achieved: lines acknowledged (of `total`), replays and lost-ok recoveries."""
-
-    lines_acked: int
-    resends: int
-    recoveries: int
-    total: int | None = None
-    cancelled: bool = False
-    seconds: float = 0.0
-    last_line_no: int | None = None  # wire number of the last acknowledged line
-    cancelled_by: str | None = None  # "host" (the cancel event) or "printer" (//action:cancel)
-
-
-# --- locking ---------------------------------------------------------------------------------
-
-def _lock_dir() -> Path:
-    configured = os.environ.get("GATEKEEPER_LOCK_DIR")
-    if configured:
-        return Path(configured)
-    return Path(tempfile.gettempdir()) / "gatekeeper-locks"
-
-
-# URL schemes whose "device" lives inside this process: the same name in another process is
-# another printer, so their lock is per process.
-_IN_PROCESS_SCHEMES = ("sim", "loop", "spy")
-
-
-def _lock_key(port: str) -> str:
-    """One key per printer: a device's real path, a URL without its ?options (+ the pid for sim://)."""
-    if "://" in port:
-        key = port.split("?", 1)[0].rstrip("/")
-        if key.split("://", 1)[0].lower() in _IN_PROCESS_SCHEMES:
-            key += f"@pid{os.getpid()}"
-        return key
-    return os.path.realpath(port)
-
-
-class _PortLock:
-    """An exclusive, non-blocking flock on a per-port file, held for the link's whole life.
-
-    The file is removed on release. That is safe because a locker checks, after taking the
-    flock, that the path still names the inode it locked (else it locked a removed file and
-    tries again), so two holders can never each hold "the" lock.
-    """
-
-    def __init__(self, port: str):
-        key = _lock_key(port)
-        directory = _lock_dir()
-        directory.mkdir(parents=True, exist_ok=True)
-        safe = re.sub(r"[^A-Za-z0-9]+", "_", key).strip("_")[-40:]
-        self.path = directory / f"{safe}-{hashlib.sha1(key.encode()).hexdigest()[:10]}.lock"
-        for _attempt in range(5):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o664)
-            try:
-                # flock conflicts between open file descriptions, even within one process.
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                holder = ""
-                try:
-                    holder = os.pread(fd, 200, 0).decode("ascii", "replace").strip()
-                except OSError:
-                    pass
-                os.close(fd)
-                raise PrinterPortBusy(
-                    f"already in use ({holder or 'by another program'}; lock {self.path}); two programs must never "
-                    "share a printer: stop the other one (is the gatekeeper daemon running?) and retry", port) from None
-            try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)  # the holder released and removed it meanwhile: lock the new file
-        else:
-            raise PrinterPortBusy(f"the lock file {self.path} keeps changing; another program is opening it", port)
-        self._fd = fd
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} holds {key}\n".encode(), 0)
-
-    def release(self) -> None:
-        if self._fd >= 0:
-            try:
-                try:
-                    os.unlink(self.path)  # still locked: nobody can have taken this inode meanwhile
-                except OSError:
-                    pass
-                fcntl.flock(self._fd, fcntl.LOCK_UN)
-            finally:
-                os.close(self._fd)
-                self._fd = -1
-
-
-def _by_id_hint() -> str:
-    by_id = Path("/dev/serial/by-id")
-    names = sorted(str(p) for p in by_id.glob("*")) if by_id.is_dir() else []
-    if names:
-        return "stable names in /dev/serial/by-id/: " + ", ".join(names[:6])
-    return "no /dev/serial/by-id/ names exist (is the printer plugged in and powered?)"
-
-
-def _open_serial(port: str, baud: int) -> serial.SerialBase:
-    is_url = "://" in port
-    try:
-        if is_url:  # exclusive where the handler supports it (sim:// does); the lock file covers the rest
-            return serial.serial_for_url(port, baudrate=baud, timeout=0.05, write_timeout=5.0, exclusive=True)
-        return serial.Serial(port, baudrate=baud, timeout=0.05, write_timeout=5.0, exclusive=True)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        text = str(exc)
-        lowered = text.lower()
-        if "exclusively lock" in lowered or "resource temporarily unavailable" in lowered:
-            raise PrinterPortBusy("already in use by another program (the device is locked); two programs must "
-                                  "never share a printer", port) from None
-        if not is_url and ("no such file" in lowered or "errno 2" in lowered):
-            raise PrinterUnavailable(f"no such serial device; prefer a /dev/serial/by-id/ name, ttyUSB numbers "
-                                     f"change between boots; {_by_id_hint()}", port) from None
-        if "permission denied" in lowered or "errno 13" in lowered:
-            raise PrinterUnavailable("permission denied: add the user to the dialout group", port) from None
-        raise PrinterUnavailable(f"cannot open the port: {text}", port) from None
-
-
-# --- the link --------------------------------------------------------------------------------
 
 _CLOSED = object()  # reader -> queue: the port went away
 
 
-class PrinterLink:
+class PrinterLink(StreamEngine):
     """One exclusive connection to one printer. Use `PrinterLink.open`; a context manager."""
 
-    def __init__(self, ser: serial.SerialBase, port: str, lock: _PortLock | None, *, timeout_s: float,
+    def __init__(self, ser: serial.SerialBase, port: str, lock: PortLock | None, *, timeout_s: float,
                  long_timeout_s: float, max_resends: int, ok_after_resend: bool | None, busy_extend_s: float):
         self.port = port
         self.timeout_s = float(timeout_s)
@@ -338,9 +126,9 @@ class PrinterLink:
         PrinterUnavailable, PrinterPortBusy, PrinterNoAnswer
             The port cannot be opened, is held by another program, or nothing answers.
         """
-        lock = _PortLock(port)
+        lock = PortLock(port)
         try:
-            ser = _open_serial(port, baud)
+            ser = open_serial(port, baud)
         except BaseException:
             lock.release()
             raise
@@ -449,7 +237,7 @@ class PrinterLink:
             try:
                 self._pushback.clear()
                 self._drain(quiet_s=0.05)
-            except _Stop as stop:
+            except Stop as stop:
                 if stop.kind != "reset":
                     raise self._error(stop, last_acked=0, line_no=None, during="resynchronising") from None
             if self._halted:  # (a start banner seen in the drain has cleared it: the board rebooted)
@@ -500,20 +288,20 @@ class PrinterLink:
             return None
         if item is _CLOSED:
             self._events.put(_CLOSED)  # every later wait sees it too
-            raise _Stop("disconnected")
+            raise Stop("disconnected")
         text, reply = item
         if isinstance(reply, Start):
             self._needs_sync = True
             self._halted = None  # a fresh boot: no longer halted, but everything is forgotten
-            raise _Stop("reset")
+            raise Stop("reset")
         if isinstance(reply, Error) and reply.fatal:
             self._halted = text
-            raise _Stop("halted", text)
+            raise Stop("halted", text)
         if isinstance(reply, KlipperError):
             if reply.fatal:
                 self._halted = text
-                raise _Stop("halted", text)
-            raise _Stop("refused", text)
+                raise Stop("halted", text)
+            raise Stop("refused", text)
         if isinstance(reply, Action):  # host action commands (Marlin HOST_ACTION_COMMANDS, M118 A1)
             name = reply.name.lower()
             if name == "cancel":
@@ -528,12 +316,12 @@ class PrinterLink:
 
     def _write(self, data: bytes) -> None:
         if self._closed:
-            raise _Stop("disconnected")
+            raise Stop("disconnected")
         try:
             self._ser.write(data)
         except Exception as exc:  # noqa: BLE001
             self._disconnect_reason = f"writing failed: {exc}"
-            raise _Stop("disconnected") from None
+            raise Stop("disconnected") from None
         log.debug("%s > %s", self.port, data.decode("ascii", "replace").rstrip())
 
     def _handshake(self, *, boot_timeout_s: float, quiet_s: float, end_sd_write: bool = True) -> None:
@@ -556,7 +344,7 @@ class PrinterLink:
                 quiet = 0.25 if saw_start else quiet_s  # banner lines come together once it has booted
                 try:
                     item = self._next_event(min(deadline, time.monotonic() + quiet))
-                except _Stop as stop:
+                except Stop as stop:
                     if stop.kind != "reset":
                         raise
                     saw_start = heard = True
@@ -574,7 +362,7 @@ class PrinterLink:
                 while True:
                     try:
                         item = self._next_event(answer_by)
-                    except _Stop as stop:
+                    except Stop as stop:
                         if stop.kind != "reset":
                             raise
                         saw_start = True  # it rebooted under us: start over
@@ -588,13 +376,13 @@ class PrinterLink:
                         self._needs_sync = False
                         self._drain(quiet_s=0.05)
                         return
-        except _Stop as stop:
+        except Stop as stop:
             raise self._error(stop, last_acked=0, line_no=None, during="the handshake") from None
         last_heard = "".join(c if " " <= c <= "~" else "?" for c in (self._recent[-1] if self._recent else ""))[:40]
         what = f"answered ({last_heard!r}...), but never with ok" if heard and last_heard else (
             "answered, but never with ok" if heard else "nothing answered")
         raise PrinterNoAnswer(f"{what} to M110 within {boot_timeout_s:g} s (wrong baud rate? not a printer? "
-                              f"{'a plain device path: ' + _by_id_hint() if '://' not in self.port else ''})".rstrip(),
+                              f"{'a plain device path: ' + by_id_hint() if '://' not in self.port else ''})".rstrip(),
                               self.port)
 
     def _end_sd_write(self) -> bool:
@@ -639,7 +427,7 @@ class PrinterLink:
                 log.warning("%s: the printer was still writing an SD file (a host died mid-upload); M29 %s. "
                             "The half-written file is not an analysed job.", self.port,
                             "closed it" if closed else "got no 'Done saving file.'")
-        except _Stop as stop:
+        except Stop as stop:
             if stop.kind != "reset":
                 raise
             heard = True  # it rebooted meanwhile: a fresh board is not saving
@@ -672,7 +460,7 @@ class PrinterLink:
             try:
                 self._drain()  # a start banner here clears a halt (the board rebooted) and is reported once
                 break
-            except _Stop as stop:
+            except Stop as stop:
                 if stop.kind == "halted" and was_halted:
                     continue  # more of the same kill() messages: already reported
                 raise self._error(stop, last_acked=0, line_no=None, during="idle") from None
@@ -696,359 +484,8 @@ class PrinterLink:
                     break
             else:
                 raise PrinterNoAnswer("no ok to M110 N0 (three tries) while resynchronising line numbers", self.port)
-        except _Stop as stop:
+        except Stop as stop:
             raise self._error(stop, last_acked=0, line_no=None, during="resynchronising") from None
         self._next_line = 1
         self._history.clear()
         self._needs_sync = False
-
-    # -- the engine -------------------------------------------------------------------------
-
-    def _timeout_for(self, command: str, override: float | None) -> float:
-        if override is not None:
-            return float(override)
-        word = read_word(command)
-        return self.long_timeout_s if word is not None and word.code in LONG_COMMANDS else self.timeout_s
-
-    def _drive(self, commands: Iterator[str], *, collect: list[str] | None, timeout_s: float | None,
-               total: int | None, progress, cancel: threading.Event | None, verify: bool) -> StreamResult:
-        if self.firmware == "klipper":
-            return self._drive_plain(commands, collect=collect, timeout_s=timeout_s, total=total, progress=progress,
-                                     cancel=cancel)
-        state = _Numbered(first=self._next_line)
-        started = time.monotonic()
-        self._printer_cancel = self._printer_paused = False
-        try:
-            self._numbered_loop(state, commands, collect, timeout_s, total, progress, cancel, verify)
-        # Whatever stops it, the firmware and the history may no longer agree on the next line
-        # (one numbered but never sent, one refused for ever): the next operation renumbers
-        # first (M110 N0), so make-safe lines never inherit a broken framing.
-        except protocol.FramingError as exc:
-            self._needs_sync = True
-            raise PrinterLinkError(f"{exc.problem}; stopped after line {state.acked_count} was acknowledged",
-                                   self.port, last_acked=state.acked_count, line_no=state.acked_no) from None
-        except _Stop as stop:
-            self._needs_sync = True
-            raise self._error(stop, last_acked=state.acked_count, line_no=state.acked_no, total=total,
-                              command=self._history.get(state.inflight) if state.inflight else None) from None
-        except BaseException:  # KeyboardInterrupt, a progress callback's error: a line may be in flight
-            self._needs_sync = True
-            raise
-        return StreamResult(lines_acked=state.acked_count, resends=state.resends, recoveries=state.recoveries,
-                            total=total, cancelled=state.cancelled, seconds=time.monotonic() - started,
-                            last_line_no=state.acked_no if state.acked_count else None,
-                            cancelled_by=state.cancelled_by)
-
-    def _hold_new_line(self, cancel: threading.Event | None) -> bool:
-        """Before a new line: True to stop (host or printer cancel); waits out a printer's pause.
-
-        A pause (``//action:pause``: filament runout handled by the host, a button) holds the
-        next line until ``//action:resume`` or a cancel, at most `long_timeout_s`.
-        """
-        deadline = time.monotonic() + self.long_timeout_s
-        while True:
-            if self._printer_cancel or (cancel is not None and cancel.is_set()):
-                return True
-            if not self._printer_paused:
-                return False
-            if time.monotonic() >= deadline:
-                raise _Stop("timeout", f"paused by the printer (//action:pause) and not resumed within "
-                                       f"{self.long_timeout_s:g} s")
-            item = self._next_event(min(deadline, time.monotonic() + 0.2))  # Action events update the flags
-            if item is not None:
-                log.info("%s (paused): %s", self.port, item[0])
-
-    def _numbered_loop(self, st: "_Numbered", commands: Iterator[str], collect, timeout_s, total, progress,
-                       cancel, verify) -> None:
-        exhausted = False
-        while True:
-            if st.inflight is None:
-                line_no = st.acked_no + 1
-                if line_no >= self._next_line:  # a new line
-                    command = None if exhausted else next(commands, None)
-                    if command is None:
-                        exhausted = True
-                        if not verify or st.acked_no < st.first:
-                            return
-                        confirmed = self._probe(st, timeout_s=self.timeout_s, purpose="confirm")
-                        if confirmed - 1 >= st.acked_no:
-                            return
-                        self._settle(st, confirmed, progress, total)  # the firmware is behind: replay
-                        continue
-                    if self._hold_new_line(cancel):
-                        st.cancelled = True
-                        st.cancelled_by = "printer" if self._printer_cancel else "host"
-                        return
-                    command = command.strip()
-                    self._history[line_no] = command
-                    self._history.pop(line_no - _HISTORY, None)
-                    self._next_line = line_no + 1
-                elif line_no in self._history:  # a replay: the firmware asked for it, or never got it
-                    st.resends += 1
-                    self.resends_total += 1
-                else:
-                    raise _Stop("protocol", f"line {line_no} is needed again but no longer in the history")
-                frame = protocol.frame(line_no, self._history[line_no])
-                self._write(frame)
-                st.inflight = line_no
-                st.sent_max = max(st.sent_max, line_no)
-                st.sends[line_no] = st.sends.get(line_no, 0) + 1
-                # Even a long command is probed after the normal timeout: the probe waits in the
-                # firmware's buffer and is answered when the command is done, so a lost ok after
-                # G28 costs seconds, not the long timeout. Only the probe's wait is long.
-                st.deadline = time.monotonic() + (self.timeout_s if timeout_s is None else float(timeout_s))
-            item = self._next_event(st.deadline)
-            if item is None:
-                # No ok in time: ask the firmware which line it expects; that settles it either way.
-                st.recoveries += 1
-                self.recoveries_total += 1
-                expected = self._probe(st, timeout_s=self._timeout_for(self._history[st.inflight], timeout_s),
-                                       purpose="recover")
-                self._settle(st, expected, progress, total)
-                continue
-            text, reply = item
-            if isinstance(reply, Ok):
-                if reply.line_no is not None and st.inflight is not None and reply.line_no < st.inflight:
-                    st.swallow = False  # ADVANCED_OK names the last line taken: this ok is an error's
-                    continue
-                if st.swallow and not (reply.line_no is not None and reply.line_no == st.inflight):
-                    st.swallow = False
-                    continue
-                st.swallow = False
-                if collect is not None:
-                    collect.append(text)
-                self._acked_through(st, st.inflight, progress, total)
-                continue
-            if isinstance(reply, Resend):
-                kind = st.last_error
-                st.last_error = None
-                self._count_request(st, reply.line_no)
-                self._after_resend_request(st)
-                if kind == "line_number" and reply.line_no == st.inflight and st.sends.get(reply.line_no) == 1:
-                    # A fresh line rejected for its number: a stale answer to an earlier duplicate
-                    # (its own ok follows) or a corrupted number. Wait for the ok; the timeout's
-                    # probe settles the second case without a blind replay.
-                    continue
-                self._settle(st, reply.line_no, progress, total)
-                continue
-            if isinstance(reply, Busy):
-                st.deadline = max(st.deadline, time.monotonic() + self.busy_extend_s)
-                continue
-            if isinstance(reply, Error):
-                if reply.kind in ("checksum", "line_number"):
-                    st.last_error = reply.kind
-                    continue
-                log.info("%s: %s", self.port, text)
-            if collect is not None and not isinstance(reply, protocol.Wait):
-                collect.append(text)
-
-    def _count_request(self, st: "_Numbered", line_no: int) -> None:
-        count = st.requests.get(line_no, 0) + 1
-        st.requests[line_no] = count
-        if count > self.max_resends:
-            raise _Stop("resend_loop", f"line {line_no} requested {count} times")
-
-    def _after_resend_request(self, st: "_Numbered") -> None:
-        """Marlin 2.x follows a resend request with an ok of its own: swallow it, or learn there is none.
-
-        While unknown, each request waits up to `_grace_s` for that ok (consuming it when it
-        comes); two agreeing observations decide, so one dropped ok cannot mislead the link.
-        """
-        if self.ok_after_resend is None:
-            deadline = time.monotonic() + self._grace_s
-            held = []
-            seen = False
-            while True:
-                item = self._next_event(deadline)
-                if item is None:
-                    break
-                if isinstance(item[1], Ok):
-                    seen = True
-                    break
-                held.append(item)
-                if isinstance(item[1], (Resend, Error)):
-                    break
-            self._pushback.extend(held)
-            self._dialect_votes[seen] += 1
-            if self._dialect_votes[seen] >= 2:
-                self.ok_after_resend = seen
-                log.info("%s: an ok %s each resend request", self.port, "follows" if seen else "does not follow")
-            return
-        if self.ok_after_resend:
-            st.swallow = True
-
-    def _settle(self, st: "_Numbered", expected: int, progress, total) -> None:
-        """The firmware expects line `expected` next: everything before it was executed."""
-        lowest = min(self._history) if self._history else st.first
-        if expected > st.sent_max + 1 or expected < lowest:
-            raise _Stop("protocol", f"the printer asked for line {expected}, outside the lines sent "
-                                    f"({lowest}..{st.sent_max})")
-        if st.inflight is not None and expected - 1 >= st.inflight:
-            self._acked_through(st, expected - 1, progress, total)
-        else:  # not executed (or, after a misread ok, not even the lines before): replay from it
-            st.acked_no = expected - 1
-            st.inflight = None
-
-    def _acked_through(self, st: "_Numbered", line_no: int | None, progress, total) -> None:
-        if line_no is None:
-            return
-        st.acked_no = max(line_no, st.first - 1)
-        st.inflight = None
-        st.requests.pop(line_no, None)
-        if st.acked_count > st.reported:
-            st.reported = st.acked_count
-            if progress is not None:
-                progress(st.acked_count, total, st.resends)
-
-    def _probe(self, st: "_Numbered", *, timeout_s: float, purpose: str) -> int:
-        """Send ``N0 M105`` (always rejected unexecuted) and return the line the firmware expects.
-
-        An ok that arrives first is the late ok of the line in flight; a checksum resend
-        request for the line in flight is that line's own rejection — both are noted and the
-        wait goes on for the probe's answer, so no second copy of a line is ever outstanding.
-        Up to three probes, each waiting `timeout_s` (extended by ``busy:``).
-        """
-        self._write(protocol.frame(_PROBE_LINE, _PROBE_COMMAND))
-        deadline = time.monotonic() + max(timeout_s, 0.05)
-        attempts = 1
-        last_error = None
-        while True:
-            item = self._next_event(deadline)
-            if item is None:
-                if attempts >= 3:
-                    raise _Stop("timeout", f"no ok and no answer to {attempts} probes "
-                                           f"({purpose}, {timeout_s:g} s each)")
-                attempts += 1
-                self._write(protocol.frame(_PROBE_LINE, _PROBE_COMMAND))
-                deadline = time.monotonic() + max(timeout_s, 0.05)
-                continue
-            text, reply = item
-            if isinstance(reply, Ok):
-                if reply.line_no is not None and st.inflight is not None:
-                    if reply.line_no >= st.inflight:  # ADVANCED_OK: the line in flight was taken
-                        st.swallow = False
-                        self._acked_through(st, st.inflight, None, None)
-                    continue
-                if st.swallow:
-                    st.swallow = False
-                elif st.inflight is not None:
-                    self._acked_through(st, st.inflight, None, None)
-                continue
-            if isinstance(reply, Error) and reply.kind in ("checksum", "line_number"):
-                last_error = reply.kind
-                continue
-            if isinstance(reply, Busy):
-                deadline = max(deadline, time.monotonic() + self.busy_extend_s)
-                continue
-            if isinstance(reply, Resend):
-                kind, last_error = last_error, None
-                self._count_request(st, reply.line_no)
-                self._after_resend_request(st)
-                if kind == "checksum" and st.inflight == reply.line_no:
-                    continue  # the line in flight's own rejection; the probe's answer follows
-                return reply.line_no
-
-    def _drive_plain(self, commands: Iterator[str], *, collect, timeout_s, total, progress, cancel) -> StreamResult:
-        """Klipper: plain lines, one ok each; nothing is ever resent."""
-        acked = 0
-        started = time.monotonic()
-        current = None
-        self._printer_cancel = self._printer_paused = False
-        try:
-            for command in commands:
-                if self._hold_new_line(cancel):
-                    return StreamResult(acked, 0, 0, total, cancelled=True, seconds=time.monotonic() - started,
-                                        cancelled_by="printer" if self._printer_cancel else "host")
-                current = command.strip()
-                if "\n" in current or not current or not current.isascii():
-                    raise PrinterLinkError(f"command {acked + 1} is empty, not ASCII or holds a newline: "
-                                           f"{current[:40]!r}; stopped after line {acked} was acknowledged",
-                                           self.port, last_acked=acked)
-                self._write(current.encode("ascii") + b"\n")
-                deadline = time.monotonic() + self._timeout_for(current, timeout_s)
-                while True:
-                    item = self._next_event(deadline)
-                    if item is None:
-                        raise _Stop("timeout", f"no ok within {self._timeout_for(current, timeout_s):g} s "
-                                               "(Klipper never asks for a resend, so nothing is resent)")
-                    text, reply = item
-                    if isinstance(reply, Ok):
-                        if collect is not None:
-                            collect.append(text)
-                        break
-                    if isinstance(reply, Busy):
-                        deadline = max(deadline, time.monotonic() + self.busy_extend_s)
-                    elif collect is not None and not isinstance(reply, (protocol.Wait, Resend)):
-                        collect.append(text)
-                acked += 1
-                if progress is not None:
-                    progress(acked, total, 0)
-        except _Stop as stop:
-            raise self._error(stop, last_acked=acked, line_no=None, total=total, command=current) from None
-        return StreamResult(acked, 0, 0, total, seconds=time.monotonic() - started)
-
-    # -- errors -----------------------------------------------------------------------------
-
-    def _error(self, stop: "_Stop", *, last_acked: int, line_no: int | None, total: int | None = None,
-               command: str | None = None, during: str | None = None) -> PrinterLinkError:
-        of = f" of {total}" if total else ""
-        where = (f"during {during}" if during else
-                 f"after line {last_acked}{of} was acknowledged" if last_acked else "before any line was acknowledged")
-        tail = "; nothing more was sent"
-        if stop.kind == "reset":
-            return PrinterReset(f"the printer reset (start banner) {where}; it has forgotten its state{tail}",
-                                self.port, last_acked=last_acked, line_no=line_no)
-        if stop.kind == "disconnected":
-            return PrinterDisconnected(f"disconnected {where} ({self._disconnect_reason or 'the port went away'})"
-                                       f"{tail}", self.port, last_acked=last_acked, line_no=line_no)
-        if stop.kind == "halted":
-            return PrinterHalted(f"the printer halted {where}: {stop.detail}{tail}", self.port,
-                                 last_acked=last_acked, line_no=line_no)
-        if stop.kind == "refused":
-            return PrinterRefused(f"the printer refused {command!r} {where}: {stop.detail}{tail}", self.port,
-                                  last_acked=last_acked, line_no=line_no)
-        if stop.kind == "resend_loop":
-            return ResendLoop(f"resend loop {where}: {stop.detail} (limit {self.max_resends}; a noisy cable or a "
-                              f"wrong baud rate?){tail}", self.port, last_acked=last_acked, line_no=line_no)
-        if stop.kind == "timeout":
-            return PrinterTimeout(f"timed out {where}: {stop.detail}{tail}", self.port, last_acked=last_acked,
-                                  line_no=line_no)
-        return PrinterLinkError(f"protocol error {where}: {stop.detail}{tail}", self.port, last_acked=last_acked,
-                                line_no=line_no)
-
-
-class _Stop(Exception):
-    """Internal: why the engine stopped; turned into a PrinterLinkError with the acked count."""
-
-    def __init__(self, kind: str, detail: str = ""):
-        super().__init__(kind)
-        self.kind = kind
-        self.detail = detail
-
-
-@dataclass
-class _Numbered:
-    """The engine's state for one operation over numbered lines."""
-
-    first: int
-    acked_no: int = -1
-    inflight: int | None = None
-    sent_max: int = 0
-    deadline: float = 0.0
-    swallow: bool = False
-    last_error: str | None = None
-    resends: int = 0
-    recoveries: int = 0
-    reported: int = 0
-    cancelled: bool = False
-    cancelled_by: str | None = None
-
-    def __post_init__(self) -> None:
-        self.acked_no = self.first - 1
-        self.sent_max = self.first - 1
-        self.requests: dict[int, int] = {}  # resend requests per line number
-        self.sends: dict[int, int] = {}  # copies written per line number
-
-    @property
-    def acked_count(self) -> int:
-        return max(0, self.acked_no - self.first + 1)
