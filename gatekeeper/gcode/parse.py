@@ -239,6 +239,7 @@ for _c, _i in _COL.items():
     _LETTER_COL[ord(_c)] = _i
     _LETTER_COL[ord(_c.lower())] = _i
 _COMMENT_RE = re.compile(rb";[^\n]*")
+_READ_BOUND = 4096  # characters of a line the per-line path reads (over 50 x the firmware's buffer)
 _FAST_BYTES = bytes(i for i in range(256) if _FAST_OK[i]) + b"\n"
 _NOT_FAST_TO_1 = bytes(0 if (_FAST_OK[i] or i == 10) else 1 for i in range(256))  # translate: bad bytes -> 1
 _LETTER_TO_1 = bytes(1 if _LETTER[i] else 0 for i in range(256))  # translate table: letters -> 1
@@ -377,6 +378,7 @@ class GcodeParser:
             if code.translate(None, _FAST_BYTES):  # some byte a fast line cannot hold ('*', quotes...)
                 bad = np.flatnonzero(np.frombuffer(code.translate(_NOT_FAST_TO_1), np.uint8))
                 fast[np.searchsorted(starts, bad, side="right") - 1] = False
+            fast &= (code_end - starts) <= _READ_BOUND  # an over-long line: the per-line path reads its head
             if b"PRUSA" in code:  # Prusa runs "PRUSA ..." found anywhere, even in a G1 line (words.py)
                 at = np.fromiter((m.start() for m in re.finditer(b"PRUSA", code)), np.int64)
                 fast[np.searchsorted(starts, at, side="right") - 1] = False
@@ -457,7 +459,9 @@ class GcodeParser:
         """Records (and Commands) of the lines in `line_idx`, one Python step per line."""
         lines, kinds, cols = [], [], []
         for i in line_idx.tolist():
-            raw = buf[starts[i] : code_end[i]].decode("ascii", "replace").strip()
+            # A line over _READ_BOUND is held for its length anyway (linescan; firmware keeps 95
+            # bytes of it): only its head is read, so its cost does not grow with it.
+            raw = buf[starts[i] : min(code_end[i], starts[i] + _READ_BOUND)].decode("ascii", "replace").strip()
             if not raw:
                 continue
             # the command word as the firmware reads it ("N12 m0104 S215*93" is M104 S215), and
