@@ -154,3 +154,14 @@ def test_the_simulator_reads_a_code_as_its_firmware_does():
     assert klipper.heaters.hotend.target == 0.0  # Klipper has no command "M0104"
     klipper.execute("m104 S180")
     assert klipper.heaters.hotend.target == 180.0
+
+
+def test_docs_security_lists_exactly_the_refused_commands():
+    import re
+    from pathlib import Path
+
+    from gatekeeper.gcode.checks import FORBIDDEN_COMMANDS
+
+    page = (Path(__file__).parent.parent / "docs" / "security.md").read_text()
+    section = page.split("### Refused command words", 1)[1].split("###", 1)[0]
+    assert set(re.findall(r"^\| `([A-Z0-9_]+)` \|", section, re.M)) == set(FORBIDDEN_COMMANDS)
