@@ -33,6 +33,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from gatekeeper.errors import ConfigError
+from gatekeeper.profile_selection import AUTO
 from gatekeeper.toml_lines import key_lines, line_of
 
 __all__ = [
@@ -166,7 +167,7 @@ class DaemonConfig(_Strict):
     """Everything `gatekeeper watch` needs; paths in a file are relative to the file's folder."""
 
     queue: Path = Path("queue")
-    profile: str = "generic"
+    profile: str = AUTO  # "auto": the shipped profile the printer's M115 / M862 answers name (docs/profiles.md)
     rules: list[Path] = Field(default_factory=list)  # empty: rules/default.toml when it exists
     printer: PrinterSettings = Field(default_factory=PrinterSettings)
     resolution: ResolutionSettings = Field(default_factory=ResolutionSettings)

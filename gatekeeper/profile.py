@@ -60,6 +60,11 @@ class PrinterProfile(BaseModel):
         max_temp): a job that asks for more can never print.
     machine_type : str or None
         What the printer's M115 reports as MACHINE_TYPE, to recognise it on the serial port.
+    machine_aliases : list of str
+        Other MACHINE_TYPE spellings of the same machine (vendor or community firmware builds);
+        ``profile = "auto"`` matches them too (gatekeeper.profile_selection).
+    printer_types : list of int
+        Prusa's M862.2 printer type codes of the machine (302 = MK3S).
     printer_model : str or None
         The slicer's printer_model in the G-code config block, to recognise its jobs.
     """
@@ -77,7 +82,9 @@ class PrinterProfile(BaseModel):
     max_hotend_c: float | None = Field(default=None, gt=0, le=600)
     max_bed_c: float | None = Field(default=None, gt=0, le=300)
     machine_type: str | None = None  # what M115 reports as MACHINE_TYPE
+    machine_aliases: list[str] = Field(default_factory=list)  # other firmware builds' names for it (auto)
     printer_model: str | None = None  # PrusaSlicer's printer_model, in the G-code config block
+    printer_types: list[int] = Field(default_factory=list)  # Prusa's M862.2 printer type codes
 
     @field_validator("build_volume_mm")
     @classmethod

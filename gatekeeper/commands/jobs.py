@@ -110,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  reason:   {reason}")
             for warning in job.warnings:
                 print(f"  warning:  {warning}")
+            origin = ((job.resolution or {}).get("sources") or {}).get("profile")
+            if origin or (job.resolution or {}).get("profile"):  # no profile: the generic defaults
+                print(f"  profile:  {job.resolution.get('profile') or 'generic'}" + (f" ({origin})" if origin else ""))
             if job.settings is not None and job.settings.flags():
                 print(f"  settings: {job.settings.flags()}")
             if job.report:

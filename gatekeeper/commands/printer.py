@@ -85,6 +85,8 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _describe(info) -> str:
+    from gatekeeper.profile_selection import AUTO, choose_profile
+
     def origin(field: str) -> str:
         return f" ({info.sources[field]})" if field in info.sources else ""
 
@@ -101,6 +103,8 @@ def _describe(info) -> str:
     ]
     if info.printer_model:
         rows.append(("printer model", f"{info.printer_model}{origin('printer_model')}"))
+    choice = choose_profile(AUTO, info.model_dump())
+    rows.append(("profile", f"{choice.name}  ({choice.source})"))
     if info.steps_per_mm:
         steps = " ".join(f"{axis}{value:g}" for axis, value in info.steps_per_mm.items())
         rows.append(("steps/mm", f"{steps}{origin('steps_per_mm')}  (recorded; a step is not print resolution)"))

@@ -556,9 +556,10 @@ class Daemon:
 
 def _check_references(config: DaemonConfig) -> None:
     """A misspelt profile or a broken rule file stops the daemon at start (exit 2), instead of holding every job."""
-    from gatekeeper.profile import load_profile
+    from gatekeeper.profile_selection import AUTO, choose_profile
 
-    load_profile(config.profile)
+    if config.profile != AUTO:
+        choose_profile(config.profile, None)  # loads it: a misspelt name stops here
     if config.rules:
         from gatekeeper.rules import load_rule_set
 

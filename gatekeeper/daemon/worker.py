@@ -23,6 +23,8 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gatekeeper.profile_selection import AUTO
+
 __all__ = ["JudgeRequest", "JudgeResult", "judge", "AnalysisWorker", "default_rules_path", "gcode_analysis_available",
            "worker_main"]
 
@@ -40,7 +42,7 @@ class JudgeRequest:
     model_path: str | None
     gcode_path: str | None
     reports_prefix: str  # reports/<job folder name>: ".json", ".html", ".png" are appended
-    profile: str = "generic"
+    profile: str = AUTO  # a name, a file, or "auto": what the printer says it is
     cli_resolution: dict = field(default_factory=dict)
     printer_hints: dict = field(default_factory=dict)  # PrinterInfo.resolution_hints()
     printer_info: dict | None = None  # PrinterInfo.model_dump(), for the G-code checks
@@ -124,12 +126,14 @@ def _check_bytes(request: JudgeRequest, when: str) -> None:
 
 
 def _judge(request: JudgeRequest) -> JudgeResult:
-    from gatekeeper.profile import load_profile, resolve_resolution
+    from gatekeeper.profile import resolve_resolution
+    from gatekeeper.profile_selection import choose_profile
 
     reasons: list[str] = []
     warnings: list[str] = []
     extra_rules: list = []
-    profile = load_profile(request.profile)
+    choice = choose_profile(request.profile, request.printer_info)  # "auto": what the printer says it is
+    profile = choice.profile
     settings: dict = {}
     gcode = Path(request.gcode_path) if request.gcode_path else None
     model = Path(request.model_path) if request.model_path else None
@@ -142,6 +146,7 @@ def _judge(request: JudgeRequest) -> JudgeResult:
         gcode_levels["sources"] = {k: f"gcode ({v})" for k, v in settings.get("settings_source", {}).items()}
     resolution = resolve_resolution(profile=profile, cli=_only(request.cli_resolution),
                                     printer=_only(request.printer_hints), gcode=gcode_levels)
+    resolution = resolution.model_copy(update={"sources": {**resolution.sources, "profile": choice.source}})
     if gcode is not None:
         checked = _check_gcode(gcode, profile, request)
         failed = {r.name.rsplit(".", 1)[-1] for r in checked if not r.passed}

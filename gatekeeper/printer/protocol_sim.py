@@ -3,7 +3,7 @@
 Options (all optional; on the first open of NAME they build its printer, a later open with
 different options replaces it, the same or none keep it):
 
-identity   marlin | prusa | klipper                 (default marlin)
+identity   marlin | ender3-v2 | prusa | mk3s | mk4 | klipper | marlin-3d-printer (default marlin)
 faults     a fault plan, e.g. corrupt:0.02,drop_ok:0.01,reset_at:500 (gatekeeper.printer.sim.faults)
 seed       seed of the fault draws                   (default 0)
 baud       throttle the line to this many bits/s, 10 bits a byte (default: not throttled)

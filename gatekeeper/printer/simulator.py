@@ -98,7 +98,8 @@ class VirtualPrinter:
     Parameters
     ----------
     identity : str
-        "marlin", "prusa" or "klipper" (see gatekeeper.printer.sim.identities).
+        A name in gatekeeper.printer.sim.identities.IDENTITIES: "marlin" (= "ender3-v2"),
+        "prusa" (= "mk3s"), "mk4", "klipper", "marlin-3d-printer".
     faults : FaultPlan, str or None
         What goes wrong (``"corrupt:0.02,drop_ok:0.01"``; see gatekeeper.printer.sim.faults).
     sd_dir : path or None
@@ -503,7 +504,7 @@ class VirtualPrinter:
         if self.identity.style == "klipper":
             word = klipper_command(command) or command
             self.send(p.KLIPPER_INFO_PREFIX + p.KLIPPER_UNKNOWN_COMMAND.format(command=word))
-        elif self.identity.key == "prusa" and command[:1].upper() in ("G", "M"):
+        elif self.identity.family == "prusa" and command[:1].upper() in ("G", "M"):
             self.send(p.PRUSA_UNKNOWN_CODE.format(letter=command[0].upper(), command=command))
         else:
             self.send(p.ECHO_PREFIX + p.UNKNOWN_COMMAND.format(command=command))

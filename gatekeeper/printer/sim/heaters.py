@@ -77,7 +77,7 @@ class Heaters:
         style = self.printer.identity
         if style.style == "klipper":
             return f"B:{b:.1f} /{bt:.1f} T0:{t:.1f} /{tt:.1f}"
-        if style.key == "prusa":
+        if style.family == "prusa":
             return (f"T:{t:.1f} /{tt:.1f} B:{b:.1f} /{bt:.1f} T0:{t:.1f} /{tt:.1f} "
                     f"@:{self.hotend.power()} B@:{self.bed.power()} P:{b:.1f} A:{AMBIENT_C + 4:.1f}")
         return f"T:{t:.2f} /{tt:.2f} B:{b:.2f} /{bt:.2f} @:{self.hotend.power()} B@:{self.bed.power()}"
@@ -87,7 +87,7 @@ class Heaters:
         identity = self.printer.identity
         if identity.style == "klipper":
             return self.report()
-        if identity.key == "prusa":
+        if identity.family == "prusa":
             if bed:
                 return f"T:{self.hotend.temperature():.1f} E:0 B:{self.bed.temperature():.1f}"
             return f"T:{self.hotend.temperature():.1f} E:0 W:{w}"

@@ -1,4 +1,4 @@
-"""Who the simulated printer claims to be: Marlin 2.1, a Prusa MK3S or Klipper.
+"""Who the simulated printer claims to be: an Ender-3 V2 (Marlin 2.1), a Prusa MK3S or MK4, Klipper, or a Marlin "3D Printer".
 
 Each identity is data: its banner, its M115 answer (with ``Cap:`` lines and, where the firmware
 reports it, ``area:``), its settings (M503), the shape of its temperature reports and whether it
@@ -8,7 +8,7 @@ the firmware defaults (Marlin's UUID is a compile-time constant shared by many m
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = ["Identity", "IDENTITIES", "get_identity"]
 
@@ -24,6 +24,14 @@ _MARLIN_CAPS = (
     ("THERMAL_PROTECTION", 1), ("MOTION_MODES", 0), ("ARCS", 1), ("BABYSTEPPING", 0),
     ("CHAMBER_TEMPERATURE", 0), ("COOLER_TEMPERATURE", 0), ("MEATPACK", 0), ("CONFIG_EXPORT", 0),
 )
+# Buddy's M115 (src/marlin_stubs/host/M115.cpp): cap_line() for each of these, in this order.
+_BUDDY_CAPS = (
+    ("SERIAL_XON_XOFF", 0), ("BINARY_FILE_TRANSFER", 0), ("EEPROM", 0), ("VOLUMETRIC", 1),
+    ("AUTOREPORT_TEMP", 1), ("PROGRESS", 0), ("PRINT_JOB", 1), ("AUTOLEVEL", 1), ("Z_PROBE", 1),
+    ("LEVELING_DATA", 1), ("BUILD_PERCENT", 1), ("SOFTWARE_POWER", 0), ("TOGGLE_LIGHTS", 0),
+    ("CASE_LIGHT_BRIGHTNESS", 0), ("EMERGENCY_PARSER", 1), ("PROMPT_SUPPORT", 0),
+    ("AUTOREPORT_SD_STATUS", 0), ("THERMAL_PROTECTION", 1), ("MOTION_MODES", 0), ("CHAMBER_TEMPERATURE", 0),
+)
 _PRUSA_CAPS = (("AUTOREPORT_TEMP", 1), ("AUTOREPORT_FANS", 1), ("AUTOREPORT_POSITION", 1),
                ("EXTENDED_M20", 1), ("PRUSA_MMU2", 1))
 
@@ -32,10 +40,13 @@ _PRUSA_CAPS = (("AUTOREPORT_TEMP", 1), ("AUTOREPORT_FANS", 1), ("AUTOREPORT_POSI
 class Identity:
     """One firmware's observable behaviour.
 
-    key: "marlin", "prusa" or "klipper". checks_lines: line numbers and checksums are checked
-    (Marlin, Prusa) or ignored (Klipper). style: "marlin" (``echo:``/``Error:`` replies, busy
-    keep-alives) or "klipper" (``//`` / ``!!``, no busy, no banner). build_volume_mm: the
-    printable volume, reported as ``area:`` only when reports_area.
+    key: its name in IDENTITIES. family: "marlin", "prusa" (Prusa-Firmware 3.x, Marlin-1-based)
+    or "klipper", which decides the reply shapes; Buddy (MK4) is Marlin-2-based, so "marlin".
+    checks_lines: line numbers and checksums are checked (Marlin, Prusa) or ignored (Klipper).
+    style: "marlin" (``echo:``/``Error:`` replies, busy keep-alives) or "klipper" (``//`` /
+    ``!!``, no busy, no banner). build_volume_mm: the printable volume, reported as ``area:``
+    only when reports_area. m115_firmware: the FIRMWARE_NAME value and URL field, when not the
+    family's. m862_echo: M862.x Q answers as ``echo:  M862.x P...`` lines (Buddy), not bare.
     """
 
     key: str
@@ -57,16 +68,26 @@ class Identity:
     bed_max_c: float = 120.0
     unsupported: frozenset[str] = frozenset()  # codes this firmware answers "Unknown command" to
     settings_report: tuple[str, ...] = ()  # M503's lines; "{M92}" is replaced by the live M92 line
+    family: str = ""  # "" = the key (marlin, prusa, klipper)
+    m115_firmware: str | None = None
+    m862_echo: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.family:
+            object.__setattr__(self, "family", self.key)
 
     def m115_lines(self) -> list[str]:
         """M115's answer before its ok (Klipper: the text of its ok)."""
         if self.style == "klipper":
             return [f"FIRMWARE_NAME:{self.firmware_name} FIRMWARE_VERSION:{self.firmware_version}"]
-        url = ("FIRMWARE_URL:https://github.com/prusa3d/Prusa-Firmware" if self.key == "prusa"
-               else "SOURCE_CODE_URL:github.com/MarlinFirmware/Marlin")
-        name = (f"{self.firmware_name} {self.firmware_version} based on Marlin" if self.key == "prusa"
-                else f"{self.firmware_name} {self.firmware_version} (Dec 12 2026 21:00:00)")
-        lines = [f"FIRMWARE_NAME:{name} {url} PROTOCOL_VERSION:1.0 MACHINE_TYPE:{self.machine_type} "
+        firmware = self.m115_firmware
+        if firmware is None and self.family == "prusa":
+            firmware = (f"{self.firmware_name} {self.firmware_version} based on Marlin "
+                        "FIRMWARE_URL:https://github.com/prusa3d/Prusa-Firmware")
+        elif firmware is None:
+            firmware = (f"{self.firmware_name} {self.firmware_version} (Dec 12 2026 21:00:00) "
+                        "SOURCE_CODE_URL:github.com/MarlinFirmware/Marlin")
+        lines = [f"FIRMWARE_NAME:{firmware} PROTOCOL_VERSION:1.0 MACHINE_TYPE:{self.machine_type} "
                  f"EXTRUDER_COUNT:1 UUID:{self.uuid}"]
         lines += [f"Cap:{cap}:{value}" for cap, value in self.capabilities]
         if self.reports_area:
@@ -144,7 +165,45 @@ KLIPPER = Identity(
     steps_per_mm={"X": 80.0, "Y": 80.0, "Z": 400.0, "E": 93.0},
 )
 
-IDENTITIES: dict[str, Identity] = {i.key: i for i in (MARLIN, PRUSA, KLIPPER)}
+# Prusa MK4, Buddy firmware (Marlin-2-based). Its M115 (src/marlin_stubs/host/M115.cpp):
+# "FIRMWARE_NAME:Prusa-Firmware-Buddy <version> (Github) SOURCE_CODE_URL:https://github.com/
+# prusa3d/Prusa-Firmware-Buddy PROTOCOL_VERSION:1.0 MACHINE_TYPE:Prusa-<id_str> ..." with id_str
+# "MK4"; M862.1/.2/.3 Q answer as echo: lines (src/marlin_stubs/M862_1.cpp, M862_2_3.cpp:
+# "  M862.2 P130", '  M862.3 P "MK4"'). It reports no area: (M115.cpp prints none).
+MK4 = replace(
+    MARLIN,
+    key="mk4",
+    family="marlin",
+    firmware_name="Prusa-Firmware-Buddy",
+    firmware_version="6.1.3+8296",
+    m115_firmware=("Prusa-Firmware-Buddy 6.1.3+8296 (Github) "
+                   "SOURCE_CODE_URL:https://github.com/prusa3d/Prusa-Firmware-Buddy"),
+    machine_type="Prusa-MK4",
+    build_volume_mm=(250.0, 210.0, 220.0),
+    reports_area=False,
+    banner=("start",),
+    capabilities=_BUDDY_CAPS,
+    printer_model="MK4",
+    printer_type=130,
+    hotend_max_c=305.0,
+    bed_max_c=125.0,
+    unsupported=frozenset(),
+    m862_echo=True,
+)
+
+# A Marlin build nobody named: Marlin/src/inc/Version.h's default MACHINE_NAME "3D Printer",
+# which no profile claims (auto stays generic and says so).
+MARLIN_3D_PRINTER = replace(MARLIN, key="marlin-3d-printer", family="marlin", machine_type="3D Printer")
+
+# Names the simulator answers to (sim://NAME?identity=...): the firmware families, and the
+# shipped profiles' machines where their identities differ.
+IDENTITIES: dict[str, Identity] = {
+    "marlin": MARLIN, "ender3-v2": MARLIN,
+    "prusa": PRUSA, "mk3s": PRUSA,
+    "mk4": MK4,
+    "klipper": KLIPPER,
+    "marlin-3d-printer": MARLIN_3D_PRINTER,
+}
 
 
 def get_identity(key: str) -> Identity:

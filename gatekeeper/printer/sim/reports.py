@@ -79,14 +79,22 @@ class Reports:
         self.printer.halt("Shutdown due to M112 command")
 
     # Prusa's print checks: Q asks, P compares (a mismatch only warns on the LCD).
+    # MK3S answers bare (Marlin_main.cpp case 862); Buddy as "echo:  M862.x ..." (M862_1.cpp, M862_2_3.cpp).
     def cmd_M862_1(self, params: Params) -> None:
         if params.has("Q"):
-            self.printer.send(f"{self.printer.identity.nozzle_diameter_mm:.2f}")
+            self._m862(f"{self.printer.identity.nozzle_diameter_mm:.2f}", "M862.1 T0 P")
 
     def cmd_M862_2(self, params: Params) -> None:
         if params.has("Q"):
-            self.printer.send(str(self.printer.identity.printer_type))
+            self._m862(str(self.printer.identity.printer_type), "M862.2 P")
 
     def cmd_M862_3(self, params: Params) -> None:
         if params.has("Q"):
-            self.printer.send(str(self.printer.identity.printer_model))
+            self._m862(str(self.printer.identity.printer_model), "M862.3 P ", quoted=True)
+
+    def _m862(self, value: str, echo_code: str, *, quoted: bool = False) -> None:
+        if not self.printer.identity.m862_echo:
+            self.printer.send(value)
+            return
+        shown = f'"{value}"' if quoted else value
+        self.printer.send(f"{p.ECHO_PREFIX}  {echo_code}{shown}")

@@ -90,7 +90,7 @@ class SdCard:
 
     def _announce_open(self, name: str) -> None:
         """Marlin 2's announceOpen() (cardreader.cpp): M23 and M28 first say which file they open."""
-        if self.printer.identity.key == "marlin":
+        if self.printer.identity.family == "marlin":
             self.printer.send(p.SD_NOW_FRESH_FILE.format(name=name))
 
     def cmd_M21(self, params: Params) -> None:
@@ -144,7 +144,7 @@ class SdCard:
         # Klipper (virtual_sdcard.py cmd_M27) reports a selected file's position, printing or not.
         # Prusa MK3S (Firmware/cardreader.cpp getStatus): "SD print paused" while paused, else the
         # file's name, the bytes and the time printed (hh:mm) on three lines.
-        if self.printer.identity.key == "prusa" and self._reader is not None:
+        if self.printer.identity.family == "prusa" and self._reader is not None:
             if not self.printing:
                 self.printer.send("SD print paused")
                 return
