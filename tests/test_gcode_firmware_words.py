@@ -165,3 +165,37 @@ def test_docs_security_lists_exactly_the_refused_commands():
     page = (Path(__file__).parent.parent / "docs" / "security.md").read_text()
     section = page.split("### Refused command words", 1)[1].split("###", 1)[0]
     assert set(re.findall(r"^\| `([A-Z0-9_]+)` \|", section, re.M)) == set(FORBIDDEN_COMMANDS)
+
+
+POLYGON = "EXCLUDE_OBJECT_DEFINE NAME=cube_id_0 CENTER=110,110 POLYGON=" + str([[100 + i, 100] for i in range(30)])
+
+
+def test_the_length_bound_is_the_profiles_firmwares_and_klipper_lists_are_no_placeholders(tmp_path):
+    # Klipper: no 96-byte command buffer (the synthetic job says MK4: the model is not checked here)
+    voron = load_profile("voron-2.4-350").model_copy(update={"printer_model": None})
+    path, line = _job(tmp_path, "klipper", POLYGON)
+    assert len(POLYGON) > MAX_COMMAND_LENGTH
+    assert _failed(path, voron) == {}  # the list is a Klipper value, not a [placeholder]
+    assert set(_failed(path)) == {"gcode.line_length"}  # the Ender's Marlin would cut the line
+    huge, line = _job(tmp_path, "huge", "M104 S200 " + " " * 5000 + "S400")
+    failed = _failed(huge, voron)
+    assert set(failed) == {"gcode.line_length"}
+    assert failed["gcode.line_length"].sentence.startswith(f"line {line} is 5014 characters long; the gatekeeper reads")
+
+
+def test_a_klipper_stream_takes_the_long_lines_its_analysis_allowed(tmp_path):
+    from gatekeeper.printer.jobs import release_stream
+    from gatekeeper.printer.link import PrinterLink
+    from gatekeeper.printer.simulator import VirtualPrinter, forget_printer, register_printer
+
+    path, _ = _job(tmp_path, "klipper", POLYGON)
+    name = f"klipper-long-{id(tmp_path)}"
+    printer = register_printer(name, VirtualPrinter("klipper", clock_speed=1e6))
+    try:
+        with pytest.raises(GcodeError, match="characters, the firmware takes at most 80"):
+            read_gcode_program(path)  # the Marlin bound, the default
+        with PrinterLink.open(f"sim://{name}", timeout_s=5.0, quiet_s=0.2) as link:
+            result = release_stream(link, path)
+        assert result.lines_acked == result.total and POLYGON in printer.executed
+    finally:
+        forget_printer(name)

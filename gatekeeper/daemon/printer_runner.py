@@ -312,11 +312,12 @@ class PrinterRunner(threading.Thread):
         return progress
 
     def _stream(self, job: JobRecord, gcode) -> None:
+        from gatekeeper.gcode.words import max_command_length
         from gatekeeper.printer.jobs import release_stream, scan_gcode
 
         name = job.file("gcode").name
         try:
-            total = scan_gcode(gcode, name=name) + 1  # + the final M400
+            total = scan_gcode(gcode, name=name, max_length=max_command_length(self.link.firmware)) + 1  # + M400
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return

@@ -240,15 +240,22 @@ class GcodeChecker:
                           expected=expected, passed=False, sentence=sentence)
 
     def _line_results(self, scan) -> list[RuleResult]:
-        """Framing, length and placeholders: lines the printer would not read as they were judged."""
-        limit = scan.max_length
+        """Framing, length and placeholders: lines the printer would not read as they were judged.
+
+        The length bound is the profile's firmware's (words.max_command_length; no profile: the
+        strictest, Marlin's)."""
+        from gatekeeper.gcode.words import MAX_READ_LENGTH, max_command_length
+
+        limit = max_command_length(getattr(self.profile, "firmware", None))
         kinds = (
             ("gcode.framing", scan.framing, "every command line can go on the wire as one line",
              lambda line, why: f"line {line} holds {why}; the firmware would not read it as judged",
              "no command line breaks the line framing"),
-            ("gcode.line_length", scan.long, f"command lines of at most {limit} characters",
-             lambda line, n: f"line {line} is {n} characters long; the firmware's command buffer takes at most {limit}",
-             f"every command line fits the firmware's buffer ({limit} characters)"),
+            ("gcode.line_length", scan.overlong if limit == MAX_READ_LENGTH else scan.long,
+             f"command lines of at most {limit} characters",
+             lambda line, n: f"line {line} is {n} characters long; the firmware's command buffer takes at most {limit}"
+             if limit < MAX_READ_LENGTH else f"line {line} is {n} characters long; the gatekeeper reads at most {limit}",
+             f"every command line is at most {limit} characters"),
             ("gcode.placeholders", scan.placeholders, "no unsubstituted slicer placeholder",
              lambda line, text: f"line {line} holds the slicer placeholder '{text[:40]}', never substituted",
              "no unsubstituted slicer placeholder in a command line"),

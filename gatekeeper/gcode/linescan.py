@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gatekeeper.gcode.words import MAX_COMMAND_LENGTH, framing_problem, placeholder
+from gatekeeper.gcode.words import MAX_COMMAND_LENGTH, MAX_READ_LENGTH, framing_problem, placeholder
 
 __all__ = ["LineScan", "LineFindings"]
 
@@ -49,17 +49,17 @@ class LineScan:
     framing : LineFindings
         (line, why) of lines holding a byte that breaks the wire framing (words.framing_problem).
     long : LineFindings
-        (line, characters) of command lines longer than `max_length`.
+        (line, characters) of command lines longer than MAX_COMMAND_LENGTH (Marlin, Prusa).
+    overlong : LineFindings
+        The same, longer than MAX_READ_LENGTH (every firmware; the parser reads no further).
     placeholders : LineFindings
         (line, placeholder text) of command lines holding ``{...}`` or ``[...]``.
-    max_length : int
-        Longest command line the printer takes (words.MAX_COMMAND_LENGTH).
     """
 
     framing: LineFindings = field(default_factory=LineFindings)
     long: LineFindings = field(default_factory=LineFindings)
     placeholders: LineFindings = field(default_factory=LineFindings)
-    max_length: int = MAX_COMMAND_LENGTH
+    overlong: LineFindings = field(default_factory=LineFindings)
 
     def scan(self, code: bytes, starts: np.ndarray, ends: np.ndarray, line0: int) -> None:
         """Scan one chunk's code part: lines i start at `starts[i]`, end (their newline) at `ends[i]`.
@@ -79,10 +79,12 @@ class LineScan:
             why = framing_problem(_line(code, starts[i], ends[i]))
             if why is not None:
                 self.framing.add(line0 + i + 1, why)
-        for i in np.flatnonzero(ends - starts > self.max_length).tolist():
+        for i in np.flatnonzero(ends - starts > MAX_COMMAND_LENGTH).tolist():
             length = len(_line(code, starts[i], ends[i]).strip())
-            if length > self.max_length:
+            if length > MAX_COMMAND_LENGTH:
                 self.long.add(line0 + i + 1, length)
+            if length > MAX_READ_LENGTH:
+                self.overlong.add(line0 + i + 1, length)
         if code.translate(None, _NOT_BRACES):
             a = np.frombuffer(code, np.uint8)
             at = np.flatnonzero(np.isin(a, np.frombuffer(_BRACES, np.uint8)))

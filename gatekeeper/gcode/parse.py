@@ -33,7 +33,7 @@ import numpy as np
 from gatekeeper.errors import GcodeError
 from gatekeeper.gcode.bgcode import open_gcode_file
 from gatekeeper.gcode.linescan import LineScan
-from gatekeeper.gcode.words import other_readings, read_word
+from gatekeeper.gcode.words import MAX_READ_LENGTH, other_readings, read_word
 
 __all__ = [
     "Move",
@@ -239,7 +239,7 @@ for _c, _i in _COL.items():
     _LETTER_COL[ord(_c)] = _i
     _LETTER_COL[ord(_c.lower())] = _i
 _COMMENT_RE = re.compile(rb";[^\n]*")
-_READ_BOUND = 4096  # characters of a line the per-line path reads (over 50 x the firmware's buffer)
+_READ_BOUND = MAX_READ_LENGTH  # characters of a line the per-line path reads (longer lines are held)
 _FAST_BYTES = bytes(i for i in range(256) if _FAST_OK[i]) + b"\n"
 _NOT_FAST_TO_1 = bytes(0 if (_FAST_OK[i] or i == 10) else 1 for i in range(256))  # translate: bad bytes -> 1
 _LETTER_TO_1 = bytes(1 if _LETTER[i] else 0 for i in range(256))  # translate table: letters -> 1
@@ -459,8 +459,8 @@ class GcodeParser:
         """Records (and Commands) of the lines in `line_idx`, one Python step per line."""
         lines, kinds, cols = [], [], []
         for i in line_idx.tolist():
-            # A line over _READ_BOUND is held for its length anyway (linescan; firmware keeps 95
-            # bytes of it): only its head is read, so its cost does not grow with it.
+            # A line over _READ_BOUND is held for its length on every firmware (linescan, checks):
+            # only its head is read, so its cost does not grow with it.
             raw = buf[starts[i] : min(code_end[i], starts[i] + _READ_BOUND)].decode("ascii", "replace").strip()
             if not raw:
                 continue

@@ -35,15 +35,20 @@ __all__ = [
     "klipper_command",
     "framing_problem",
     "placeholder",
+    "max_command_length",
     "MAX_CMD_SIZE",
     "MAX_COMMAND_LENGTH",
+    "MAX_READ_LENGTH",
 ]
 
 # Marlin's and Prusa's MAX_CMD_SIZE: one command's input buffer, its terminating NUL included.
 MAX_CMD_SIZE = 96
-# The longest command the gatekeeper sends: a framed line "N<up to 7 digits> <command>*<cs>"
-# must stay under MAX_CMD_SIZE (16 bytes of framing). One bound for every firmware (docs/security.md).
+# The longest command the gatekeeper sends to Marlin, Prusa or an unknown firmware: a framed line
+# "N<up to 7 digits> <command>*<cs>" must stay under MAX_CMD_SIZE (16 bytes of framing).
 MAX_COMMAND_LENGTH = MAX_CMD_SIZE - 16
+# The longest command line read at all (the parser reads no further, so a longer line could hide
+# a word from the checks): the bound for Klipper, which has no such buffer. docs/security.md.
+MAX_READ_LENGTH = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +69,14 @@ _PRUSA_M = re.compile(r"[ \t]*(\d+)")
 _KLIPPER_ARGS = re.compile(r"([A-Z_]+|[A-Z*])")  # klippy/gcode.py args_r
 _KLIPPER_NAME = re.compile(r"[A-Z][A-Z0-9_]*")  # what register_command accepts
 _KLIPPER_PARAM = re.compile(r"([A-Za-z_]+)=(\S+)")
-_PLACEHOLDER = re.compile(r"\{[^{}]*\}|\[[^\[\]]*\]")
+_PLACEHOLDER = re.compile(r"\{[^{}]*\}|\[[^\[\]]*\]|[{}\[\]]")  # a pair, else a lone one
+_BRACES = re.compile(r"\{[^{}]*\}|[{}]")
+
+
+def max_command_length(firmware: str | None) -> int:
+    """The longest command line a firmware family ("marlin", "prusa", "klipper", "other", None)
+    takes from the gatekeeper: MAX_READ_LENGTH for Klipper, MAX_COMMAND_LENGTH otherwise."""
+    return MAX_READ_LENGTH if firmware == "klipper" else MAX_COMMAND_LENGTH
 
 
 def _code(letter: str, number: str, sub: str | None) -> str:
@@ -182,9 +194,11 @@ def framing_problem(command: str) -> str | None:
 
 def placeholder(command: str) -> str | None:
     """The first unsubstituted slicer placeholder (``{machine_depth}``, ``[first_layer_temperature]``)
-    or lone brace/bracket in a command line (comment already cut off), or None."""
-    found = _PLACEHOLDER.search(command)
-    if found:
-        return found.group()
-    lone = re.search(r"[{}\[\]]", command)
-    return lone.group() if lone else None
+    or lone brace/bracket in a command line (comment already cut off), or None.
+
+    In a Klipper extended command only braces count: its values may be lists
+    (``EXCLUDE_OBJECT_DEFINE NAME=a POLYGON=[[1,2],[3,4]]``, as slicers write it).
+    """
+    extended = read_word(command) is None and bool(_klipper_reading(command))
+    found = (_BRACES if extended else _PLACEHOLDER).search(command)
+    return found.group() if found else None

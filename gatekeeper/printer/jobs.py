@@ -238,7 +238,7 @@ def iter_gcode_program(source: GcodeSource, *, max_length: int | None = None,
             yield number, command
 
 
-def scan_gcode(source: GcodeSource, *, name: str | None = None) -> int:
+def scan_gcode(source: GcodeSource, *, name: str | None = None, max_length: int | None = None) -> int:
     """Check a whole G-code file as `iter_gcode_program` reads it, holding none of it; returns its command count.
 
     Raises
@@ -246,7 +246,7 @@ def scan_gcode(source: GcodeSource, *, name: str | None = None) -> int:
     GcodeError
         As `iter_gcode_program`, before anything is sent.
     """
-    return sum(1 for _ in iter_gcode_program(source, name=name))
+    return sum(1 for _ in iter_gcode_program(source, name=name, max_length=max_length))
 
 
 # --- printer actions -------------------------------------------------------------------------
@@ -279,25 +279,27 @@ def release_stream(link: "PrinterLink", gcode_path: GcodeSource, *,
         A subclass with `.last_acked` (commands acknowledged) and `.file_line` (the file line
         of the last acknowledged command, 0 when none) when the printer failed mid-stream.
     """
+    from gatekeeper.gcode.words import max_command_length
     from gatekeeper.printer.link import PrinterLinkError
 
-    total = scan_gcode(gcode_path, name=name) + (1 if finish_with_m400 else 0)
-    commands = (command for _number, command in iter_gcode_program(gcode_path, name=name))
+    limit = max_command_length(link.firmware)  # Klipper takes longer lines (gcode/words.py)
+    total = scan_gcode(gcode_path, name=name, max_length=limit) + (1 if finish_with_m400 else 0)
+    commands = (command for _number, command in iter_gcode_program(gcode_path, name=name, max_length=limit))
     if finish_with_m400:
         commands = itertools.chain(commands, ["M400"])
     try:
         return link.stream(commands, total=total, progress=progress, cancel=cancel)
     except PrinterLinkError as exc:
-        exc.file_line = _file_line_at(gcode_path, exc.last_acked, name)
+        exc.file_line = _file_line_at(gcode_path, exc.last_acked, name, limit)
         raise
 
 
-def _file_line_at(source: GcodeSource, acked: int, name: str | None) -> int:
+def _file_line_at(source: GcodeSource, acked: int, name: str | None, max_length: int | None = None) -> int:
     """The file line of command number `acked`, read again from the file (nothing of it is kept)."""
     last = 0
     if acked <= 0:
         return 0
-    for count, (number, _command) in enumerate(iter_gcode_program(source, name=name), start=1):
+    for count, (number, _command) in enumerate(iter_gcode_program(source, name=name, max_length=max_length), start=1):
         last = number
         if count == acked:
             break
