@@ -49,20 +49,51 @@ def check_reference(model: LoadedModel) -> ReferenceCheck:
     faces = np.ascontiguousarray(model.faces, dtype=np.uint32)
     try:
         mesh = manifold3d.Mesh(vert_properties=vertices, tri_verts=faces)
-        solid = manifold3d.Manifold(mesh)
-        status = solid.status().name
+        solid, status = _evaluate(manifold3d, mesh)
         # The loader's weld already merged coincident vertices; manifold3d's merge() (seams
         # within its own tolerance) costs a second pass, so it runs only when it can matter.
         if status == "NotManifold" and mesh.merge():
-            solid = manifold3d.Manifold(mesh)
-            status = solid.status().name
+            solid, status = _evaluate(manifold3d, mesh)
     except Exception as exc:  # noqa: BLE001 - the reference is advisory; report, do not crash
         detail = " ".join(str(exc).split())[:120] or type(exc).__name__
         return ReferenceCheck(engine=ENGINE, manifold=False, status=f"error: {detail}")
-    if status != "NoError" or solid.is_empty():
+    if solid is None or status != "NoError" or solid.is_empty():
         return ReferenceCheck(engine=ENGINE, manifold=False, status=status if status != "NoError" else "Empty")
     return ReferenceCheck(engine=ENGINE, manifold=True, status=status, genus=int(solid.genus()),
                           volume_mm3=float(solid.volume()))
+
+
+# The one place that knows how manifold3d reports a mesh's status across its releases:
+#   2.x: Manifold(mesh).status() is a nanobind enum with no .name; str() is "manifold3d.Error.NotManifold"
+#   3.x: status() is a Python enum: .name is "NotManifold"
+#   4.x: Manifold(mesh) raises ManifoldError whose .code is the enum (str() is "Not manifold")
+def _evaluate(manifold3d, mesh):
+    """(Manifold or None, status name such as "NoError" or "NotManifold") for a manifold3d Mesh."""
+    raised = getattr(manifold3d, "ManifoldError", None)
+    try:
+        solid = manifold3d.Manifold(mesh)
+    except Exception as exc:
+        if raised is None or not isinstance(exc, raised):
+            raise
+        return None, _error_name(manifold3d, exc)
+    return solid, _status_name(solid.status())
+
+
+def _status_name(status) -> str:
+    """manifold3d's Error member as its name ("NotManifold"), whichever release made it."""
+    name = getattr(status, "name", None)
+    return name if isinstance(name, str) else str(status).rsplit(".", 1)[-1]
+
+
+def _error_name(manifold3d, exc: Exception) -> str:
+    code = getattr(exc, "code", None)
+    if code is not None:
+        return _status_name(code)
+    # no code: map the message back through the enum's own texts ("Not manifold" -> "NotManifold")
+    members = getattr(manifold3d.Error, "__members__", {})
+    by_text = {str(member): name for name, member in members.items()}
+    text = str(exc).strip()
+    return by_text.get(text, f"error: {text}")
 
 
 def explain_disagreement(ref: ReferenceCheck, print_watertight: bool | None, xy_mm: float) -> str | None:

@@ -9,7 +9,7 @@ import trimesh
 from gatekeeper.errors import ModelError
 from gatekeeper.models.load import load_model
 from gatekeeper.models.model import LoadedModel
-from gatekeeper.reference import check_reference, explain_disagreement
+from gatekeeper.reference import _status_name, check_reference, explain_disagreement
 from gatekeeper.results import ReferenceCheck
 
 
@@ -33,6 +33,16 @@ def test_open_and_flipped_meshes_are_not_manifold():
     flipped = box.faces.copy()
     flipped[0] = flipped[0][::-1]
     assert check_reference(_model(box, flipped)).status == "NotManifold"
+
+
+def test_status_names_read_the_same_across_manifold3d_releases():
+    # manifold3d 4 raises for a bad mesh where 3 returned a status: both read as the enum's name
+    box = trimesh.creation.box(extents=[10, 10, 10])
+    out_of_bounds = check_reference(_model(box, box.faces + 100))
+    assert (out_of_bounds.manifold, out_of_bounds.status) == (False, "VertexOutOfBounds")
+    import manifold3d
+
+    assert _status_name(manifold3d.Error.NotManifold) == "NotManifold"
 
 
 def test_point_cloud_is_not_applicable():
