@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -14,6 +13,7 @@ from gatekeeper.gcode import synth
 from gatekeeper.gcode.analysis import analyze_gcode, compare_with_model, gcode_resolution
 from gatekeeper.gcode.source import ToolpathSource, even_odd_mask
 from gatekeeper.profile import resolve_resolution
+from programs import require_program
 
 PRUSA_CONFIG = """\
 layer_height = 0.2
@@ -37,29 +37,13 @@ def base():
 
 @pytest.fixture(scope="module")
 def prusa_slicer() -> str:
-    exe = shutil.which("prusa-slicer")
-    if exe is None:
-        pytest.fail("prusa-slicer is not installed (.ci/run installs Debian's prusa-slicer)")
-    return exe
+    return require_program("prusa-slicer", package="prusa-slicer")
 
 
-@pytest.fixture(scope="module")
-def sliced(tmp_path_factory, prusa_slicer, corpus_dir):
-    """Real PrusaSlicer 2.5 G-code: the corpus 20 mm box and a ring (washer) made in code."""
-    import trimesh
-
-    out = tmp_path_factory.mktemp("sliced")
+def _slice(prusa_slicer: str, out: Path, models: dict[str, tuple[Path, list[str]]]) -> dict[str, tuple[Path, Path]]:
+    """{name: (model, G-code)}: each model sliced by PrusaSlicer with PRUSA_CONFIG and its extra options."""
     cfg = out / "mk4.ini"
     cfg.write_text(PRUSA_CONFIG)
-    ring = out / "ring.stl"
-    trimesh.creation.annulus(r_min=4, r_max=8, height=5, sections=64).export(ring)
-    # the corpus torus is 3 mm wide: printed 15x, its lowest layers are all overhang perimeters
-    models = {"box": (corpus_dir / "prusa__20mmbox-CRLF.stl", []), "ring": (ring, []),
-              "torus": (corpus_dir / "trimesh__torus.STL", ["--scale", "15"]),
-              # CuraEngine's test part: overhangs whose perimeters are partly "Overhang perimeter"
-              "cura_test": (corpus_dir / "curaengine__testModel.stl", ["--scale-to-fit", "40,40,30"]),
-              # a flat bracket with steps: faces that fall on layer boundaries
-              "idler": (corpus_dir / "trimesh__idler_riser.STL", ["--scale-to-fit", "40,40,30"])}
     paths = {}
     for name, (stl, extra) in models.items():
         gcode = out / f"{name}.gcode"
@@ -67,6 +51,38 @@ def sliced(tmp_path_factory, prusa_slicer, corpus_dir):
                        check=True, capture_output=True, timeout=120)
         paths[name] = (stl, gcode)
     return paths
+
+
+def _code_box(path: Path) -> Path:
+    """A closed 20 mm cube (12 triangles) as binary STL: the calibration cube every slicer ships."""
+    import trimesh
+
+    trimesh.creation.box(extents=[20, 20, 20]).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def sliced(tmp_path_factory, prusa_slicer):
+    """Real PrusaSlicer 2.5 G-code of parts made in code: a 20 mm box and a ring (washer)."""
+    import trimesh
+
+    out = tmp_path_factory.mktemp("sliced")
+    ring = out / "ring.stl"
+    trimesh.creation.annulus(r_min=4, r_max=8, height=5, sections=64).export(ring)
+    return _slice(prusa_slicer, out, {"box": (_code_box(out / "box.stl"), []), "ring": (ring, [])})
+
+
+@pytest.fixture(scope="module")
+def sliced_corpus(tmp_path_factory, prusa_slicer, corpus_dir):
+    """Real PrusaSlicer 2.5 G-code of real corpus models nobody here drew."""
+    # the corpus torus is 3 mm wide: printed 15x, its lowest layers are all overhang perimeters
+    models = {"box": (corpus_dir / "prusa__20mmbox-CRLF.stl", []),
+              "torus": (corpus_dir / "trimesh__torus.STL", ["--scale", "15"]),
+              # CuraEngine's test part: overhangs whose perimeters are partly "Overhang perimeter"
+              "cura_test": (corpus_dir / "curaengine__testModel.stl", ["--scale-to-fit", "40,40,30"]),
+              # a flat bracket with steps: faces that fall on layer boundaries
+              "idler": (corpus_dir / "trimesh__idler_riser.STL", ["--scale-to-fit", "40,40,30"])}
+    return _slice(prusa_slicer, tmp_path_factory.mktemp("sliced-corpus"), models)
 
 
 def test_real_slices_are_sealed_with_the_model_topology(sliced, base):
@@ -214,27 +230,7 @@ def test_cross_check_with_the_model(sliced, base, tmp_path):
     assert diff.sentences == [f"layers 1-{model.layers - 2}: the model has one hole, the toolpaths none"]
     with_model = analyze_gcode(gcode, resolution=base, model_report=model).report
     assert with_model.reference.agrees is True and with_model.reference.engine == "model vs toolpaths"
-    # the torus, whose first layers bridge over air (overhang perimeters only)
-    t_stl, t_gcode = sliced["torus"]
-    t_tool = analyze_gcode(t_gcode, resolution=base).report
-    assert t_tool.empty.watertight is True and t_tool.verdict.decision == "release", t_tool.verdict.reasons
-    t_model = analyze_file(t_stl, resolution=t_tool.resolution, scale_to_height_mm=15.0).report
-    torus = compare_with_model(t_model, t_tool)
-    assert torus.agrees and torus.layers_compared >= 70, torus.sentences
-    assert all(c.holes == 1 for li in t_tool.solid.layers for c in li.components)
-    c_stl, c_gcode = sliced["cura_test"]
-    c_tool = analyze_gcode(c_gcode, resolution=base).report
-    assert c_tool.empty.watertight is True and c_tool.verdict.decision == "release", c_tool.verdict.reasons
-    c_model = analyze_file(c_stl, resolution=c_tool.resolution, scale_to_height_mm=c_tool.model.bounds_mm[1][2]).report
-    c_cross = compare_with_model(c_model, c_tool)
-    assert c_cross.agrees and c_cross.layers_compared >= 140, c_cross.sentences
-    i_stl, i_gcode = sliced["idler"]
-    i_tool = analyze_gcode(i_gcode, resolution=base).report
-    assert i_tool.empty.watertight is True and i_tool.solid.bodies == 1
-    i_model = analyze_file(i_stl, resolution=i_tool.resolution, scale_to_height_mm=i_tool.model.bounds_mm[1][2]).report
-    i_cross = compare_with_model(i_model, i_tool)
-    assert i_cross.agrees and i_cross.layers_compared >= 38, i_cross.sentences
-    # the corpus box: one body, no holes, sealed, in both
+    # the box: one body, no holes, sealed, in both
     box_tool = analyze_gcode(sliced["box"][1], resolution=base).report
     box_model = analyze_file(sliced["box"][0], resolution=box_tool.resolution).report
     assert box_model.empty.watertight is True and box_model.solid.bodies == 1
@@ -247,6 +243,38 @@ def test_cross_check_with_the_model(sliced, base, tmp_path):
     assert open_rep.reference.agrees is False
     assert "the model is watertight but the toolpaths leak" in open_rep.reference.explanation
     assert open_rep.reference.explanation in open_rep.verdict.warnings
+
+
+@pytest.mark.corpus
+def test_cross_check_with_real_corpus_models(sliced_corpus, base):
+    from gatekeeper.analysis import analyze_file
+
+    # the torus, whose first layers bridge over air (overhang perimeters only)
+    t_stl, t_gcode = sliced_corpus["torus"]
+    t_tool = analyze_gcode(t_gcode, resolution=base).report
+    assert t_tool.empty.watertight is True and t_tool.verdict.decision == "release", t_tool.verdict.reasons
+    t_model = analyze_file(t_stl, resolution=t_tool.resolution, scale_to_height_mm=15.0).report
+    torus = compare_with_model(t_model, t_tool)
+    assert torus.agrees and torus.layers_compared >= 70, torus.sentences
+    assert all(c.holes == 1 for li in t_tool.solid.layers for c in li.components)
+    c_stl, c_gcode = sliced_corpus["cura_test"]
+    c_tool = analyze_gcode(c_gcode, resolution=base).report
+    assert c_tool.empty.watertight is True and c_tool.verdict.decision == "release", c_tool.verdict.reasons
+    c_model = analyze_file(c_stl, resolution=c_tool.resolution, scale_to_height_mm=c_tool.model.bounds_mm[1][2]).report
+    c_cross = compare_with_model(c_model, c_tool)
+    assert c_cross.agrees and c_cross.layers_compared >= 140, c_cross.sentences
+    i_stl, i_gcode = sliced_corpus["idler"]
+    i_tool = analyze_gcode(i_gcode, resolution=base).report
+    assert i_tool.empty.watertight is True and i_tool.solid.bodies == 1
+    i_model = analyze_file(i_stl, resolution=i_tool.resolution, scale_to_height_mm=i_tool.model.bounds_mm[1][2]).report
+    i_cross = compare_with_model(i_model, i_tool)
+    assert i_cross.agrees and i_cross.layers_compared >= 38, i_cross.sentences
+    # the corpus' own 20 mm box (CRLF ASCII STL) slices and cross-checks like the code-made one
+    box_tool = analyze_gcode(sliced_corpus["box"][1], resolution=base).report
+    box_model = analyze_file(sliced_corpus["box"][0], resolution=box_tool.resolution).report
+    assert box_tool.verdict.decision == "release" and box_tool.layers == 100, box_tool.verdict.reasons
+    box = compare_with_model(box_model, box_tool)
+    assert box.agrees and box.layers_compared >= 95, box.sentences
 
 
 def test_cura_flavoured_gcode(tmp_path, base):
@@ -409,7 +437,7 @@ def _prusa_printer_config(name: str) -> dict[str, str]:
     return {k: v for k, v in resolve(name).items() if k not in keep_out}
 
 
-def test_a_real_mk3s_job_with_prusas_start_gcode_passes_every_check(tmp_path, prusa_slicer, corpus_dir):
+def test_a_real_mk3s_job_with_prusas_start_gcode_passes_every_check(tmp_path, prusa_slicer):
     from gatekeeper.gcode.checks import check_gcode, hold_reasons
     from gatekeeper.profile import load_profile
 
@@ -421,7 +449,7 @@ def test_a_real_mk3s_job_with_prusas_start_gcode_passes_every_check(tmp_path, pr
     ini.write_text("".join(f"{k} = {v}\n" for k, v in config.items()))
     gcode = tmp_path / "box-mk3s.gcode"
     subprocess.run([prusa_slicer, "--load", str(ini), "--export-gcode", "--output", str(gcode),
-                    str(corpus_dir / "prusa__20mmbox-CRLF.stl")], check=True, capture_output=True, timeout=120)
+                    str(_code_box(tmp_path / "box.stl"))], check=True, capture_output=True, timeout=120)
     text = gcode.read_text()
     assert 'M862.3 P "MK3S"' in text and "G1 Y-3 F1000 ; go outside print area" in text  # Prusa's own start
     mk3s = load_profile("prusa-mk3s")

@@ -30,6 +30,7 @@ from gatekeeper.analysis import analyze_model
 from gatekeeper.models.model import LoadedModel
 from gatekeeper.report.html import write_html
 from gatekeeper.results import Resolution
+from programs import require_program
 
 pytestmark = pytest.mark.browser
 
@@ -38,11 +39,7 @@ ARTIFACTS = ROOT / "test-artifacts"
 
 
 def _chromium() -> str:
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        found = shutil.which(name)
-        if found:
-            return found
-    pytest.fail("no chromium on PATH: .ci/run installs Debian's chromium (apt-get install chromium)")
+    return require_program("chromium", "chromium-browser", "google-chrome", package="chromium")
 
 
 class Browser:

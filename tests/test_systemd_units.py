@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import shlex
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from programs import require_program
 
 UNITS = Path(__file__).resolve().parents[1] / "systemd"
 GATEKEEPER_BIN = Path(sys.executable).with_name("gatekeeper")
@@ -65,8 +66,7 @@ def test_execstart_is_a_watch_command_gatekeeper_parses(unit):
 @pytest.mark.parametrize("unit,as_name", [("gatekeeper.service", "gatekeeper.service"),
                                           ("gatekeeper@.service", "gatekeeper@mk4.service")])
 def test_systemd_analyze_verify_accepts_the_unit(tmp_path, unit, as_name):
-    if shutil.which("systemd-analyze") is None:
-        pytest.fail("systemd-analyze is missing (apt-get install systemd)")
+    require_program("systemd-analyze", package="systemd")
     # the unit names /usr/local/bin/gatekeeper; verify checks the binary exists, so point it at this venv's
     text = (UNITS / unit).read_text().replace("/usr/local/bin/gatekeeper", str(GATEKEEPER_BIN))
     target = tmp_path / as_name
