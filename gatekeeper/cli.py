@@ -35,6 +35,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 EXIT_OK, EXIT_HOLD, EXIT_ERROR = 0, 1, 2
+EXIT_SIGPIPE = 128 + 13  # what `cat` and `grep` report when the reader of their output left
+
+
+def _reader_went_away() -> int:
+    # `gatekeeper jobs list | head`: the reader closed stdout. Not an error worth a message;
+    # stdout now points at /dev/null so the interpreter's final flush cannot raise again.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return EXIT_SIGPIPE
 
 
 def _top_parser() -> argparse.ArgumentParser:
@@ -73,7 +83,11 @@ def main(argv: list[str] | None = None) -> int:
     module.add_arguments(parser)
     args = parser.parse_args(argv[1:])
     try:
-        return int(module.run(args))
+        code = int(module.run(args))
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:
+        return _reader_went_away()
     except GatekeeperError as exc:
         print(f"gatekeeper {name}: {exc}", file=sys.stderr)
         return EXIT_ERROR

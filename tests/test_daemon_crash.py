@@ -170,6 +170,7 @@ def test_sigterm_during_analysis_leaves_the_job_queued_for_the_next_start(tmp_pa
             proc.kill()
     (job,) = queue_jobs(root)
     assert job.state == "queued" and "SIGTERM" in job.reason and "analysed again" in job.reason
+    assert "stopping: the gatekeeper service stopped (SIGTERM)" in log.read_text()  # the log says why
     assert job_lines(printer.executed) == []
     assert [t.to_state for t in job.transitions][-2:] == ["analysing", "queued"]
     assert job.folder.startswith("work/") and (root / job.folder / "later.stl").is_file()

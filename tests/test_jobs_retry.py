@@ -47,7 +47,7 @@ def test_a_job_held_for_units_is_released_after_retry_with_units_m(tmp_path, cap
     assert "queued" in capsys.readouterr().out
     queued = _only_job(root)
     assert queued.state == "queued" and queued.settings == JobSettings(units="m")
-    assert queued.transitions[-1].reason == "retried by a person with --units m: retry"
+    assert queued.transitions[-1].reason == "retried by a person with --units m"
 
     (job,) = run_once(config)
     assert job.state == "released" and job.decision == "release", job.reasons
@@ -80,7 +80,7 @@ def test_an_island_names_supports_and_a_second_retry_keeps_the_first_settings(tm
     assert job.state == "released" and job.settings == JobSettings(up="z", supports=True)
     assert any(w.startswith("no islands:") and "mid-air" in w for w in job.warnings), job.warnings
     retried = [t.reason for t in job.transitions if t.reason.startswith("retried")]
-    assert retried == ["retried by a person with --up z: retry",
+    assert retried == ["retried by a person with --up z",
                        "retried by a person with --supports: printed on a raft"]
 
 

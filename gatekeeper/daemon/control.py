@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import getpass
 import os
+import re
 from pathlib import Path
 
 from gatekeeper.config import DaemonConfig, load_config
@@ -20,6 +21,7 @@ from gatekeeper.daemon.queue import JobRecord, Queue, QueueError, TERMINAL_STATE
 __all__ = [
     "open_queue",
     "actor",
+    "by_a_person",
     "release_job",
     "hold_job",
     "retry_job",
@@ -81,6 +83,18 @@ def _check(job: JobRecord, allowed: frozenset[str], what: str) -> None:
         raise QueueError(f"job {job.id} is {job.state}; {what} applies to {', '.join(sorted(allowed))} jobs")
 
 
+def by_a_person(done: str, reason: str | None) -> str:
+    """The journal's reason for a person's override: "held by a person" or "held by a person: <reason>".
+
+    The prefix appears once: a reason that already starts with it (a script passing the
+    default back, "by a person") is not prefixed again. Whitespace is folded to single spaces.
+    """
+    prefix = f"{done} by a person"
+    text = " ".join((reason or "").split())
+    text = re.sub(rf"^(?:{re.escape(prefix)}|by a person)\b[\s:;,-]*", "", text, count=1, flags=re.IGNORECASE)
+    return f"{prefix}: {text}" if text else prefix
+
+
 def release_job(queue: Queue, job_id: int, reason: str | None, *, config: DaemonConfig | None = None,
                 who: str | None = None) -> JobRecord:
     """Release a job a person has checked: it goes to the printer without (another) analysis.
@@ -97,15 +111,15 @@ def release_job(queue: Queue, job_id: int, reason: str | None, *, config: Daemon
     if job.file("gcode") is not None:
         wanted = config.printer.release if config is not None else "auto"
         mode = "stream" if wanted in ("auto", "handoff") else wanted
-    return queue.transition(job.id, "ready", f"released by a person: {text}", expect={job.state},
+    return queue.transition(job.id, "ready", by_a_person("released", text), expect={job.state},
                             actor=who or actor(), override="release", decision="release", release_mode=mode)
 
 
 def hold_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:
     job = queue.get(job_id)
     _check(job, HOLDABLE, "hold")
-    text = " ".join((reason or "").split()) or "held by a person"
-    return queue.transition(job.id, "held", f"held by a person: {text}", expect={job.state},
+    text = by_a_person("held", reason)
+    return queue.transition(job.id, "held", text, expect={job.state},
                             actor=who or actor(), decision="hold", reasons=[text])
 
 
@@ -119,13 +133,13 @@ def retry_job(queue: Queue, job_id: int, reason: str | None = None, *, settings:
     """
     job = queue.get(job_id)
     _check(job, RETRYABLE, "retry")
-    text = " ".join((reason or "").split()) or "retry"
+    text = by_a_person("retried", reason)
     fields = {}
     if settings is not None and settings.flags():
         _check_settings(settings)
         fields["settings"] = settings.over(job.settings)
-        text = f"with {settings.flags()}: {text}"
-    return queue.transition(job.id, "queued", f"retried by a person {text}" if fields else f"retried by a person: {text}",
+        text = text.replace("by a person", f"by a person with {settings.flags()}", 1)  # "...with --units m[: why]"
+    return queue.transition(job.id, "queued", text,
                             expect={job.state}, actor=who or actor(), decision=None, reasons=[], override=None,
                             last_acked=None, cancel_requested=None, **fields)
 
@@ -149,22 +163,21 @@ def _check_settings(settings: JobSettings) -> None:
 def cancel_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:
     """Cancel a job; one being printed gets a request the daemon's printer thread carries out."""
     job = queue.get(job_id)
-    text = " ".join((reason or "").split()) or "by a person"
+    text = by_a_person("cancelled", reason)
     if job.state in CANCEL_LATER:
-        queue.update(job.id, cancel_requested=f"cancelled by a person: {text}")
+        queue.update(job.id, cancel_requested=text)  # the printer thread's reason starts "cancelled"
         queue.note(job.id, f"cancel requested: {text}", actor=who or actor())
         return queue.get(job.id)
     _check(job, CANCEL_NOW | CANCEL_LATER, "cancel")
-    return queue.transition(job.id, "cancelled", f"cancelled by a person: {text}", expect={job.state},
-                            actor=who or actor(), reasons=[f"cancelled: {text}"])
+    return queue.transition(job.id, "cancelled", text, expect={job.state},
+                            actor=who or actor(), reasons=[text])
 
 
 def remove_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:
     """Delete a finished job's files and reports; the journal keeps its record and history."""
     job = queue.get(job_id)
     _check(job, TERMINAL_STATES - {"removed"}, "remove")
-    text = " ".join((reason or "").split()) or "removed by a person"
-    removed = queue.transition(job.id, "removed", text, expect={job.state}, actor=who or actor())
+    removed = queue.transition(job.id, "removed", by_a_person("removed", reason), expect={job.state}, actor=who or actor())
     for relative in job.reports.values():  # its reports go too; the journal keeps the verdict
         report = queue.root / relative
         if report.parent == queue.reports_dir and report.is_file():

@@ -152,6 +152,8 @@ class Daemon:
                     break
                 self._stopping.wait(self.config.watch.poll_s)
         finally:
+            if self._stopping.is_set():  # logged here, not in the signal handler (logging takes locks)
+                log.info("stopping: %s", self._stop_reason)
             self._restore_signals(previous)
             self._close()
         return code
