@@ -2,7 +2,7 @@
 
 The print verdict (watertight at the printer's resolution) and the mesh verdict can differ,
 both ways, and both are right about different things; `explain_disagreement` says which
-way and why in a sentence for the report (TOPOLOGY.md, "Reference").
+way and why in a sentence for the report (docs/method.md, "Reference").
 """
 
 from __future__ import annotations

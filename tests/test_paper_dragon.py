@@ -9,7 +9,7 @@ What the paper reports, and what we measure (the figures asserted below):
   inside, their inside air reaches the outside air at the flat base (layers 0-1), whose large
   triangles carry too few vertices to close 1 mm cells. The bare point-cloud criterion alone
   (TOPOLOGY.md: watertight when some air is enclosed) still says watertight, because 15 small
-  single-layer pockets are sealed — a difference from the paper, written down in the README.
+  single-layer pockets are sealed — a difference from the paper, written down in docs/paper.md.
 - densified ("error-corrected"): the print is watertight and the empty space splits into the
   outside air and the inside air (one main inside region through layers 1-28, plus small
   pockets where the coarse 3.3 mm layers cut the inside into pieces), none of it a void.

@@ -1,7 +1,7 @@
 """The firmware side: parse_host_line checks a received line as Marlin 2 does.
 
 Includes the property tests (frame -> parse round-trips, any single corrupted byte is caught)
-and the measurement behind the README's residual-risk statement: how many lines with several
+and the measurement behind docs/printer.md's residual-risk statement: how many lines with several
 corrupted bytes slip past the 8-bit XOR checksum.
 """
 
