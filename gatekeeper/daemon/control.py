@@ -166,7 +166,8 @@ def cancel_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str
     text = by_a_person("cancelled", reason)
     if job.state in CANCEL_LATER:
         queue.update(job.id, cancel_requested=text)  # the printer thread's reason starts "cancelled"
-        queue.note(job.id, f"cancel requested: {text}", actor=who or actor())
+        why = text.partition(": ")[2]  # the person's words, without the prefix
+        queue.note(job.id, f"cancel requested: {why}" if why else "cancel requested", actor=who or actor())
         return queue.get(job.id)
     _check(job, CANCEL_NOW | CANCEL_LATER, "cancel")
     return queue.transition(job.id, "cancelled", text, expect={job.state},
