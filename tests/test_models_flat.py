@@ -94,3 +94,28 @@ def test_the_daemon_holds_each_kind_and_sends_it_nowhere(tmp_path):
         assert not any("sealed" in r for r in job.reasons + list(job.warnings or []))
     assert sorted(c for c in printer.executed if c.startswith("M117")) == [
         "M117 Held: sheet", "M117 Held: triangle", "M117 Held: zero volume"]
+
+
+def test_a_sheet_in_a_tilted_plane_is_flat_too():
+    turn = np.array([[1, 0, 0], [0, np.cos(0.7), -np.sin(0.7)], [0, np.sin(0.7), np.cos(0.7)]])  # 40 deg about x
+    tilted = SHEET_V @ turn.T + [3, 4, 5]
+    assert np.ptp(tilted[:, 2]) > 10 and flat_problem(tilted, SHEET_F).startswith(FLAT_REASON)
+
+
+@pytest.mark.corpus
+def test_the_corpus_files_held_as_flat_are_the_ones_the_manifest_measures_flat(corpus_dir, corpus_manifest):
+    """Flat exactly where the manifest's bounding box has a zero extent; every other readable model has a volume."""
+    from gatekeeper.errors import ModelError
+    from gatekeeper.models.load import load_model
+
+    flat, measured_flat = set(), set()
+    for row in corpus_manifest:
+        try:
+            model = load_model(corpus_dir / row["file"])
+        except ModelError:
+            continue
+        if flat_problem(model.vertices, model.faces) is not None:
+            flat.add(row["file"])
+        if any(row[k] != "" and float(row[k]) == 0 for k in ("bbox_x", "bbox_y", "bbox_z")):
+            measured_flat.add(row["file"])
+    assert flat == measured_flat and len(flat) == 5, (flat, measured_flat)
