@@ -46,3 +46,16 @@ def test_heater_targets_reads_marlin_and_klipper_reports():
     klipper = heater_targets(["ok T:20.0 /0.0 B:21.0 /60.0"])
     assert klipper.bed == (21.0, 60.0)
     assert heater_targets(["ok"]) is None
+
+
+def test_klipper_after_a_refused_line_is_made_safe_and_confirmed(sim_pty):
+    printer, path = sim_pty("klipper")  # Klipper's pty: no reset on open, plain lines
+    with PrinterLink.open(path, timeout_s=2.0, quiet_s=0.3) as link:
+        link.command("M104 S210")
+        link.command("M140 S60")
+        with pytest.raises(PrinterLinkError, match="refused"):
+            link.stream(["G1 X10 F3000"])  # not homed: "!! Must home axis first"
+        state = make_safe_and_confirm(link)
+    assert state.confirmed, state.summary
+    assert "M104 S0" in state.done and "M140 S0" in state.done
+    assert printer.heaters.hotend.target == 0 and printer.heaters.bed.target == 0
