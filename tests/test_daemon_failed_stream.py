@@ -6,11 +6,16 @@ line framing, confirmed by a temperature report, or the daemon says loudly that 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+import serial
 
 from gatekeeper.printer.protocol import parse_host_line
+from gatekeeper.printer.safety import heater_targets
+from gatekeeper.printer.sim.testhost import SimpleHost
 from gatekeeper.samples import bracket_gcode
 from test_daemon_helpers import (drop, gcode_commands, job_lines, pty_simulator, queue_jobs, start_watch,
                                  write_config_file)
@@ -104,3 +109,32 @@ def test_a_printer_that_cannot_be_confirmed_safe_is_said_so_loudly(tmp_path):
     assert "ERROR" in log and "NOT CONFIRMED SAFE" in log
     assert notes and "NOT CONFIRMED SAFE" in notes[0]["reason"]
     assert tail == []  # nothing was sent to a halted board
+
+
+def test_gatekeeper_simulate_no_reset_on_open_reports_its_heaters_off_after_the_failed_stream(tmp_path):
+    """The same through `gatekeeper simulate --no-reset-on-open` in its own process: its transcript
+    file, and its own M105 asked afterwards through a second open of the pty (no reset: the state
+    is the one the daemon left)."""
+    transcript = tmp_path / "transcript.txt"
+    proc = subprocess.Popen([sys.executable, "-m", "gatekeeper", "simulate", "--no-reset-on-open", "--baud", "0",
+                             "--clock", "2000", "--faults", "garble_at:300", "--transcript", str(transcript)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        device = proc.stdout.readline().strip()
+        assert device.startswith("/dev/"), proc.stderr.read()
+        job, log, notes = _run(tmp_path, device, "\n".join(bracket_gcode()) + "\n")
+        with serial.Serial(device, timeout=1) as port:
+            host = SimpleHost(port)
+            assert host.read_lines(quiet_s=0.2) == []  # no banner: the board was not reset
+            host.reset_lines()
+            report = heater_targets(host.command("M105"))
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+    assert job.state == "interrupted" and "M105 confirms" in job.reason, job.reason
+    assert report.hotend[1] == 0 and report.bed[1] == 0
+    received = _commands(transcript.read_text(encoding="latin-1").splitlines())
+    assert any(c == "M104 S210" for _n, c, _v in received)  # it was hot
+    last_300 = max(i for i, (number, _c, _v) in enumerate(received) if number == 300)
+    after = received[last_300 + 1:last_300 + len(MAKE_SAFE) + 3]
+    assert after == [(0, "M110 N0", True)] + [(i + 1, c, True) for i, c in enumerate(MAKE_SAFE + ["M105"])]
