@@ -19,6 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--queue", metavar="DIR")
     parser.add_argument("--reason", metavar="TEXT", help="why (required for release; journaled)")
+    parser.add_argument("--unchecked", action="store_true",
+                        help="release: send a job that was never analysed, with no checks (journaled as unchecked)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--state", action="append", help="list: only jobs in this state (repeatable)")
     from gatekeeper.daemon.job_settings import add_retry_arguments
@@ -126,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {_when(t.at)}  {t.from_state or '-':>14} -> {t.to_state:<14} {t.actor}: {t.reason}")
             return 0
         action = {
-            "release": lambda: control.release_job(queue, args.id, args.reason, config=config),
+            "release": lambda: control.release_job(queue, args.id, args.reason, config=config,
+                                                   unchecked=args.unchecked),
             "hold": lambda: control.hold_job(queue, args.id, args.reason),
             "retry": lambda: control.retry_job(queue, args.id, args.reason, settings=settings),
             "cancel": lambda: control.cancel_job(queue, args.id, args.reason),

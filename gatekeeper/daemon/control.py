@@ -96,23 +96,40 @@ def by_a_person(done: str, reason: str | None) -> str:
 
 
 def release_job(queue: Queue, job_id: int, reason: str | None, *, config: DaemonConfig | None = None,
-                who: str | None = None) -> JobRecord:
+                who: str | None = None, unchecked: bool = False) -> JobRecord:
     """Release a job a person has checked: it goes to the printer without (another) analysis.
+
+    A job still `queued` has not been analysed: releasing it needs `unchecked` (the person says
+    the analysis and the G-code checks are to be skipped, and the journal says so). A job whose
+    file was never read (a symbolic link, a FIFO, a file held unread) cannot be released: it has
+    no claimed copy to send.
 
     Raises
     ------
     QueueError
-        Without a reason, or for a job in a state that cannot be released.
+        Without a reason, for a job in a state that cannot be released, for a queued job
+        without `unchecked`, or for a job with nothing claimed to send.
     """
     text = _need_reason(reason, "release")
     job = queue.get(job_id)
     _check(job, RELEASABLE, "release")
+    if job.state == "queued" and not unchecked:
+        raise QueueError(f"job {job.id} has not been analysed yet: wait for its verdict (a job that passes is "
+                         "released by itself), or add --unchecked to send it with no analysis and no checks "
+                         "(the journal records that)")
+    gcode = job.file("gcode")
+    if gcode is not None and gcode.sha256 is None:
+        raise QueueError(f"job {job.id} cannot be released: its G-code {gcode.name!r} was never read "
+                         f"({job.reason}); nothing is opened through a link or a pipe. Drop the file itself "
+                         "into incoming/")
     mode = "handoff"
-    if job.file("gcode") is not None:
+    if gcode is not None:
         wanted = config.printer.release if config is not None else "auto"
         mode = "stream" if wanted in ("auto", "handoff") else wanted
-    return queue.transition(job.id, "ready", by_a_person("released", text), expect={job.state},
-                            actor=who or actor(), override="release", decision="release", release_mode=mode)
+    done = "released UNCHECKED (no analysis, no G-code checks)" if job.state == "queued" else "released"
+    return queue.transition(job.id, "ready", by_a_person(done, text), expect={job.state}, actor=who or actor(),
+                            override="release-unchecked" if job.state == "queued" else "release",
+                            decision="release", release_mode=mode)
 
 
 def hold_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:

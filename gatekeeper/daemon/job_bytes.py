@@ -144,16 +144,16 @@ def snapshot(path: str | os.PathLike, expected: str | None) -> BinaryIO:
     NotRegularFile, OSError
         As `open_regular`.
     """
-    if expected is None:
-        raise _changed(path, expected, "")
-    copy = tempfile.TemporaryFile(dir=Path(path).parent)
-    try:
-        with open_regular(path) as src:
+    with open_regular(path) as src:  # first, so a link or a FIFO is named as such (never followed, never waited on)
+        if expected is None:
+            raise _changed(path, expected, "")
+        copy = tempfile.TemporaryFile(dir=Path(path).parent)
+        try:
             digest, _size = _copy(src, copy)
-        if digest != expected:
-            raise _changed(path, expected, "after it was judged")
-        copy.seek(0)
-        return copy
-    except BaseException:
-        copy.close()
-        raise
+            if digest != expected:
+                raise _changed(path, expected, "after it was judged")
+        except BaseException:
+            copy.close()
+            raise
+    copy.seek(0)
+    return copy

@@ -47,7 +47,10 @@ __all__ = [
     "Queue",
     "QueueError",
     "StateConflict",
+    "MoveFailed",
     "safe_name",
+    "shown_name",
+    "is_utf8_name",
     "sha256_file",
     "split_stem",
 ]
@@ -105,6 +108,10 @@ class StateConflict(QueueError):
     """The job is no longer in the state the caller expected (another process moved it on)."""
 
 
+class MoveFailed(QueueError):
+    """A state change is journaled but its folder could not be moved (held/ not writable...): it is retried."""
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -113,9 +120,10 @@ class JobFile(_Model):
     role: Literal["model", "gcode", "rules", "duplicate", "other"]
     name: str  # the name as dropped into incoming/ (may hold any printable character)
     path: str  # where it is, relative to the job's folder ("bracket.stl", "duplicates/...")
-    sha256: str | None = None  # None for a symbolic link (never followed)
+    sha256: str | None = None  # of the job's own copy; None for a file never read (a link, a FIFO, held unread)
     size: int = 0
     symlink: bool = False
+    raw_name: str | None = None  # the name's bytes in hex when they are not UTF-8 (`name` shows them escaped)
 
 
 class Transition(_Model):
@@ -195,6 +203,10 @@ CREATE TABLE IF NOT EXISTS intents (
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 """
 
+# A job's state for scheduling: the state it is moving to while a journaled change waits for its move.
+_EFFECTIVE_STATE = ("COALESCE((SELECT to_state FROM intents WHERE intents.job_id = jobs.id ORDER BY intents.id DESC "
+                    "LIMIT 1), state)")
+
 # JobRecord fields kept in the JSON `data` column (the others are columns of their own).
 _DATA_FIELDS = (
     "files", "decision", "reasons", "warnings", "report", "reports", "release_mode",
@@ -217,6 +229,26 @@ def split_stem(name: str) -> tuple[str, str]:
     if not dot or not stem:
         return name, ""
     return stem, "." + suffix
+
+
+def is_utf8_name(name: str) -> bool:
+    """False for a name whose bytes are not UTF-8 (Python holds them as lone surrogates)."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def shown_name(name: str) -> str:
+    """The name as text: itself when its bytes are UTF-8, else with each other byte escaped (``\\xff``)."""
+    if is_utf8_name(name):
+        return name
+    return os.fsencode(name).decode("utf-8", "backslashreplace")
+
+
+def _raw_name(name: str) -> str | None:
+    return None if is_utf8_name(name) else os.fsencode(name).hex()
 
 
 def safe_name(name: str, *, limit_bytes: int = 120) -> str:
@@ -286,7 +318,9 @@ class Queue:
 
     def _job(self, job_id: int) -> JobRecord:
         """The job's record, without its transitions (the caller holds the lock); QueueError if none."""
-        row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
+        row = None
+        if 0 < int(job_id) < 2**63:  # SQLite's INTEGER range: a larger id is no job, not an OverflowError
+            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
         if row is None:
             raise QueueError(f"no job {job_id}", str(self.root))
         return self._record(row)
@@ -314,16 +348,37 @@ class Queue:
         return records
 
     def first(self, state: str) -> JobRecord | None:
-        """The oldest job in `state` (arrival order)."""
+        """The oldest job in `state` (arrival order), skipping jobs whose state change waits for a move (`pending`)."""
         with self._lock:
-            row = self._db.execute("SELECT * FROM jobs WHERE state = ? ORDER BY id LIMIT 1", (state,)).fetchone()
+            row = self._db.execute("SELECT * FROM jobs WHERE state = ? AND id NOT IN (SELECT job_id FROM intents) "
+                                   "ORDER BY id LIMIT 1", (state,)).fetchone()
             return None if row is None else self._record(row)
 
     def count(self, states: Iterable[str]) -> int:
+        """Jobs in `states`; a job whose state change waits for a move counts in the state it is moving to."""
         wanted = list(states)
         marks = ",".join("?" * len(wanted))
         with self._lock:
-            return self._db.execute(f"SELECT COUNT(*) FROM jobs WHERE state IN ({marks})", wanted).fetchone()[0]
+            return self._db.execute(f"SELECT COUNT(*) FROM jobs WHERE {_EFFECTIVE_STATE} IN ({marks})",
+                                    wanted).fetchone()[0]
+
+    def pending(self) -> dict[int, str]:
+        """Jobs whose journaled state change waits for its folder to move (e.g. held/ not writable): id -> target state."""
+        with self._lock:
+            rows = self._db.execute("SELECT job_id, to_state FROM intents ORDER BY id").fetchall()
+        return dict(rows)
+
+    def retry_pending(self) -> tuple[list[JobRecord], dict[int, str]]:
+        """Try every waiting state change again: (the jobs that moved now, {job id: why it still waits})."""
+        moved, waiting = [], {}
+        for job_id in self.pending():
+            try:
+                self._finish_pending(job_id)
+            except MoveFailed as exc:
+                waiting[job_id] = str(exc)
+            else:
+                moved.append(self.get(job_id))
+        return moved, waiting
 
     # -- meta: pause flag ------------------------------------------------------------------
 
@@ -387,13 +442,15 @@ class Queue:
                     digest, size = copy_in(path, copy)
                 else:
                     copies.append(None)
-                entries.append(JobFile(role=role, name=path.name, path="", sha256=digest, size=size, symlink=is_link))
+                entries.append(JobFile(role=role, name=shown_name(path.name), path="", sha256=digest, size=size,
+                                       symlink=is_link, raw_name=_raw_name(path.name)))
         except BaseException:
             for copy in copies:
                 if copy is not None:
                     copy.unlink(missing_ok=True)
             raise
         now = time.time()
+        name = shown_name(name)
         with self._lock:
             with self._transaction():
                 target = self._find_duplicate(entries) if state == "queued" else None
@@ -502,10 +559,15 @@ class Queue:
         with self._lock:
             pending = [r[0] for r in self._db.execute("SELECT DISTINCT job_id FROM intents ORDER BY id").fetchall()]
         for job_id in pending:
-            self._finish_pending(job_id)
+            try:
+                self._finish_pending(job_id)
+            except MoveFailed as exc:
+                notes.append(str(exc))
+                continue
             notes.append(f"job {job_id}: finished a state change interrupted by a crash")
+        waiting = self.pending()
         for job in self.jobs():
-            if job.folder is None or job.state == "removed":
+            if job.folder is None or job.state == "removed" or job.id in waiting:
                 continue
             if self.path(job.folder).exists() or os.path.islink(self.path(job.folder)):
                 continue
@@ -576,7 +638,7 @@ class Queue:
                 cols = [d[0] for d in self._db.execute("SELECT * FROM intents LIMIT 0").description]
                 it = dict(zip(cols, intent))
                 moves = json.loads(it["moves"])
-                missing = [src for src, dst in moves if not self._move(src, dst)]
+                missing = self._do_moves(job_id, it["to_state"], moves)
                 fields = json.loads(it["fields"])
                 to_state, reason = it["to_state"], it["reason"]
                 if missing and it["from_state"] is None:
@@ -598,6 +660,20 @@ class Queue:
                             "INSERT INTO transitions(job_id, at, from_state, to_state, reason, actor) VALUES(?, ?, ?, ?, ?, ?)",
                             (job_id, it["at"], it["from_state"], to_state, reason, it["actor"]))
                     self._db.execute("DELETE FROM intents WHERE id = ?", (it["id"],))
+
+    def _do_moves(self, job_id: int, to_state: str, moves: list) -> list[str]:
+        """Do an intent's moves; returns the sources that vanished. MoveFailed when the file system refuses one."""
+        missing = []
+        for src, dst in moves:
+            try:
+                if not self._move(src, dst):
+                    missing.append(src)
+            except OSError as exc:
+                where = f"to {Path(dst).parent}/" if dst else "(deleting it)"
+                raise MoveFailed(f"job {job_id}: its change to {to_state} is journaled but its files could not be "
+                                 f"moved {where}: {exc.strerror or exc}; retried until it works",
+                                 str(self.root)) from None
+        return missing
 
     def _move(self, src: str, dst: str | None) -> bool:
         """Idempotent move of a file, link or folder inside the root; False when neither end exists."""

@@ -35,7 +35,8 @@ from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
 from gatekeeper.daemon.printer_runner import PrinterRunner
 from gatekeeper.daemon.status import StatusPublisher, printer_status
-from gatekeeper.daemon.queue import JobRecord, Queue, QueueError, StateConflict, split_stem
+from gatekeeper.daemon.queue import (JobRecord, MoveFailed, Queue, QueueError, StateConflict, is_utf8_name, shown_name,
+                                     split_stem)
 from gatekeeper.daemon.watcher import IncomingWatcher
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
 from gatekeeper.errors import ConfigError, GatekeeperError
@@ -121,6 +122,8 @@ class Daemon:
         self._first_poll_done = False
         self._sd_to_check: list[int] = []
         self._analysing: int | None = None
+        self._stuck_logged: set[int] = set()  # jobs whose failed move was logged (once each)
+        self._next_move_retry = 0.0
         self.events: list[tuple[int, str, str]] = []  # (job id, state, reason) as they happened, for the demo
 
     # -- life cycle -----------------------------------------------------------------------------
@@ -159,6 +162,11 @@ class Daemon:
         return code
 
     def _once_summary(self) -> int:
+        stuck = self.queue.pending()
+        if stuck:
+            log.error("%d job(s) are judged but their files could not be moved (see above); the next start retries",
+                      len(stuck))
+            return 1
         waiting = self.queue.count(["ready"])
         if not waiting:
             return 0
@@ -264,7 +272,10 @@ class Daemon:
 
     def _recover(self) -> None:
         """After a crash: analysing -> analysed again; releasing/printing -> never sent again automatically."""
+        waiting = self.queue.pending()  # judged, waiting for a move: not analysed again
         for job in self.queue.jobs(["analysing"]):
+            if job.id in waiting:
+                continue
             self._move(job.id, "queued", "analysed again: the daemon stopped during its analysis", expect={"analysing"})
         for job in self.queue.jobs(["releasing", "printing"]):
             if job.release_mode == "sd" and job.state == "printing":
@@ -283,8 +294,8 @@ class Daemon:
     # -- one tick of the main loop ----------------------------------------------------------------
 
     def _tick(self) -> None:
-        for step in (self._ingest, self._collect, self._analyse, self._check_sd_jobs, self._release, self._requests,
-                     self._status.tick):
+        for step in (self._retry_moves, self._ingest, self._collect, self._analyse, self._check_sd_jobs, self._release,
+                     self._requests, self._status.tick):
             try:
                 step()
             except Exception:  # noqa: BLE001 - the loop must go on; the cause is in the log
@@ -311,7 +322,10 @@ class Daemon:
             return
         role = role_of(name)
         refusal = None
-        if stat.S_ISLNK(st.st_mode):
+        if not is_utf8_name(name):
+            refusal = (f"the file name \"{shown_name(name)}\" is not valid UTF-8 (its bytes are kept in the journal): "
+                       "not read; rename it and drop it again")
+        elif stat.S_ISLNK(st.st_mode):
             refusal = ("a symbolic link: gatekeeper never follows links in the queue (they could point "
                        "outside it); copy the file itself into incoming/")
         elif not stat.S_ISREG(st.st_mode):
@@ -518,6 +532,27 @@ class Daemon:
         except StateConflict as exc:
             log.info("job %d: %s (a person changed it first)", job_id, exc)
             return None
+        except MoveFailed as exc:  # journaled; _retry_moves finishes it, and no other job waits for it
+            self._stuck_logged.add(job_id)
+            log.error("%s", exc)
+            return None
+
+    def _retry_moves(self) -> None:
+        """Finish the state changes whose folder move failed (held/ not writable...), once a second."""
+        now = time.monotonic()
+        if now < self._next_move_retry:
+            return
+        self._next_move_retry = now + 1.0
+        moved, waiting = self.queue.retry_pending()
+        for job in moved:
+            log.info("job %d: its files could be moved now", job.id)
+            self._stuck_logged.discard(job.id)
+            self._report(job)
+            self._finished(job, logged=True)
+        for job_id, problem in waiting.items():
+            if job_id not in self._stuck_logged:
+                self._stuck_logged.add(job_id)
+                log.error("%s", problem)
 
     def _finished(self, job: JobRecord, *, logged: bool = False) -> None:
         """A job reached a state worth a printer notice or a notification (`logged`: already in the log)."""
