@@ -52,7 +52,7 @@ def test_a_job_that_cannot_be_moved_to_held_is_retried_and_blocks_no_other_job(t
     Queue(root).close()
     with unwritable(root / "held") as make_writable, DaemonThread(make_config(root, port)):
         drop(root, "leaky.stl", leaky_box().export(file_type="stl"))
-        wait_for(lambda: _pending(root), what="the leaky job's move to held/ to fail")
+        wait_for(lambda: "held" in _pending(root).values(), what="the leaky job's move to held/ to fail")
         (stuck,) = queue_jobs(root)
         assert stuck.state == "analysing" and _pending(root) == {stuck.id: "held"}
         commands = gcode_commands(drop(root, "good.gcode", "\n".join(bracket_gcode()) + "\n"))
