@@ -58,13 +58,19 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
         assert released.status == 200 and released.json()["state"] == "ready"
         assert call(base, "POST", "/api/queue/start", body={}, headers=auth).json() == {"paused": False}
         wait_for(lambda: _by_name(root, "box").state == "released", what="the handoff")
-        assert call(base, "POST", f"/api/jobs/{job.id}/retry", body={"reason": "again"}, headers=auth).status == 200
-        wait_for(lambda: _by_name(root, "box").state == "held", what="the second judgement")
+        for settings in ({"rules": ["/etc/passwd"]}, {"profile": "../../etc/x"}, {"units": "furlong"}):
+            bad = call(base, "POST", f"/api/jobs/{job.id}/retry", body={"settings": settings}, headers=auth)
+            assert bad.status == 400 and "error" in bad.json(), settings
+        retried = call(base, "POST", f"/api/jobs/{job.id}/retry", body={"reason": "again", "settings": {"supports": True}},
+                       headers=auth)
+        assert retried.status == 200, retried.body
+        job = wait_for(lambda: (j := _by_name(root, "box")).state == "held" and j, what="the second judgement")
+        assert job.settings.supports is True
         assert call(base, "POST", f"/api/jobs/{job.id}/remove", body={}, headers=auth).json()["state"] == "removed"
         detail = call(base, "GET", f"/api/jobs/{job.id}").json()
         by_key = [(t["to_state"], t["reason"]) for t in detail["transitions"] if t["actor"] == "key alice"]
         assert ("ready", "released by a person: an open box is intended") in by_key
-        assert ("queued", "retried by a person: again") in by_key and ("removed", "removed by a person") in by_key
+        assert any(state == "queued" and "retried by a person" in why and "again" in why for state, why in by_key) and ("removed", "removed by a person") in by_key
         queue_events = call(base, "GET", "/api/queue").json()
         assert queue_events["paused"] is False
 

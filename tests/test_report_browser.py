@@ -54,7 +54,7 @@ class Browser:
         # "3<&3 3<&-" would close the pipe it just set up)
         to_browser_r, from_browser_w = (self._high(to_browser_r), self._high(from_browser_w))
         args = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--no-first-run", "--no-default-browser-check",
+                "--disable-component-update", "--disable-sync", "--no-first-run", "--no-default-browser-check",
                 "--disable-dev-shm-usage", "--hide-scrollbars", "--mute-audio", "--disable-extensions",
                 f"--user-data-dir={self.profile}", "--remote-debugging-pipe", "about:blank"]
         # bash puts the pipe ends on the fds the protocol expects (3: commands in, 4: replies out)

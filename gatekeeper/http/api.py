@@ -13,6 +13,7 @@ from aiohttp import web
 from gatekeeper import __version__
 from gatekeeper.daemon import control
 from gatekeeper.daemon.queue import STATES, QueueError, StateConflict
+from gatekeeper.errors import GatekeeperError
 from gatekeeper.http import views
 from gatekeeper.http.auth import SESSION_COOKIE, actor_of
 from gatekeeper.http.context import CHANGES, context, json_error
@@ -24,7 +25,7 @@ _MAX_JSON = 64 * 1024
 _ACTIONS = {
     "release": lambda ctx, q, i, reason, who: control.release_job(q, i, reason, config=ctx.config, who=who),
     "hold": lambda ctx, q, i, reason, who: control.hold_job(q, i, reason, who=who),
-    "retry": lambda ctx, q, i, reason, who: control.retry_job(q, i, reason, who=who),
+    "retry": lambda ctx, q, i, reason, who, settings=None: control.retry_job(q, i, reason, settings=settings, who=who),
     "cancel": lambda ctx, q, i, reason, who: control.cancel_job(q, i, reason, who=who),
     "remove": lambda ctx, q, i, reason, who: control.remove_job(q, i, reason, who=who),
 }
@@ -50,6 +51,32 @@ async def _body(request: web.Request) -> dict:
 def _reason(data: dict) -> str | None:
     reason = data.get("reason")
     return reason if isinstance(reason, str) else None
+
+
+def _retry_settings(data: dict):
+    """The body's "settings" as JobSettings (None without); over HTTP a profile is a shipped name and rules
+    stay on the host: a path given by a client must not make the server read its files."""
+    from pydantic import ValidationError
+
+    from gatekeeper.daemon.job_settings import JobSettings
+
+    given = data.get("settings")
+    if given is None:
+        return None
+    try:
+        settings = JobSettings.model_validate(given)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise _bad(f"settings.{'.'.join(str(p) for p in first['loc'])}: {first['msg']}") from None
+    if settings.rules is not None:
+        raise _bad("rule files are chosen on the host: gatekeeper jobs retry N --rules FILE")
+    if settings.profile is not None and (any(ch in settings.profile for ch in "/\\") or settings.profile[:1] in ".~"):
+        raise _bad("over HTTP a profile is a shipped profile's name, not a path")
+    return settings
+
+
+def _bad(message: str) -> web.HTTPBadRequest:
+    return web.HTTPBadRequest(text=json.dumps({"error": message}), content_type="application/json")
 
 
 def _queue_error(exc: QueueError) -> web.Response:
@@ -84,17 +111,26 @@ async def get_job(request: web.Request) -> web.Response:
 
 @routes.post("/api/jobs/{job_id:[0-9]{1,12}}/{action}")
 async def post_job_action(request: web.Request) -> web.Response:
-    """release (a reason is required) | hold | retry | cancel | remove, body {"reason": TEXT}."""
+    """release (a reason is required) | hold | retry | cancel | remove, body {"reason": TEXT}.
+
+    A retry may carry {"settings": {"units": "m", "up": "y", "scale_to_height_mm": 40, "supports": true,
+    "profile": NAME}} (daemon/job_settings.JobSettings).
+    """
     ctx = context(request)
     action = _ACTIONS.get(request.match_info["action"])
     if action is None:
         return json_error(404, f"no such action; actions are {', '.join(_ACTIONS)}")
     data = await _body(request)
     who = actor_of(request["identity"])
+    extra = {}
+    if request.match_info["action"] == "retry":
+        extra["settings"] = _retry_settings(data)
     try:
-        job = await ctx.run(action, ctx, ctx.queue, int(request.match_info["job_id"]), _reason(data), who)
+        job = await ctx.run(action, ctx, ctx.queue, int(request.match_info["job_id"]), _reason(data), who, **extra)
     except QueueError as exc:
         return _queue_error(exc)
+    except GatekeeperError as exc:  # a retry's profile that does not load
+        return json_error(400, exc.problem)
     return web.json_response(views.job_summary(job))
 
 

@@ -36,7 +36,10 @@ async def _headers(request: web.Request, handler):
     try:
         response = await handler(request)
     except web.HTTPException as exc:
-        response = web.json_response({"error": exc.reason}, status=exc.status)
+        if exc.content_type == "application/json":  # raised with our own {"error": ...}
+            response = web.Response(status=exc.status, text=exc.text, content_type="application/json")
+        else:
+            response = web.json_response({"error": exc.reason}, status=exc.status)
     response.headers.setdefault("X-Content-Type-Options", "nosniff")
     response.headers.setdefault("Referrer-Policy", "no-referrer")
     framed = request.path.startswith("/reports/")
