@@ -16,7 +16,7 @@ import pytest
 from gatekeeper.samples import leaky_box
 from http_helpers import web_daemon
 from test_daemon_helpers import drop, queue_jobs, wait_for
-from test_report_browser import ARTIFACTS, Browser
+from test_report_browser import ARTIFACTS, Browser, browser  # noqa: F401 - browser is the fixture
 
 pytestmark = pytest.mark.browser
 
@@ -78,15 +78,6 @@ def _row_state(browser: Browser, name: str):
     return browser.js(f"""(function () {{ for (const row of document.querySelectorAll('#jobs tbody tr')) {{
         if (row.querySelector('a').textContent === {name!r}) return row.querySelector('.state').textContent; }}
         return null; }})()""")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    b = Browser()
-    try:
-        yield b
-    finally:
-        b.close()
 
 
 def test_drop_hold_and_release_by_click(browser, tmp_path):
