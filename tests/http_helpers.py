@@ -11,7 +11,7 @@ from pathlib import Path
 from gatekeeper.config import HttpSettings
 from gatekeeper.daemon.queue import Queue
 from gatekeeper.http.keys import KeyStore
-from test_daemon_helpers import DaemonThread, make_config, new_sim
+from test_daemon_helpers import DaemonThread, make_config, new_sim, wait_for
 
 
 @contextmanager
@@ -79,3 +79,8 @@ def journal_snapshot(root: Path) -> list:
             queue.meta("paused", "0")] + [list(queue._db.execute("SELECT * FROM transitions ORDER BY id"))]
     finally:
         queue.close()
+
+
+def wait_long(predicate, timeout_s: float = 180.0, **kwargs):
+    """wait_for with room for a loaded machine (an analysis takes seconds when idle, a minute at load 12)."""
+    return wait_for(predicate, timeout_s=timeout_s, **kwargs)

@@ -16,8 +16,8 @@ import threading
 import pytest
 
 from gatekeeper.samples import bracket_gcode, good_bracket, leaky_box
-from http_helpers import call, multipart, web_daemon
-from test_daemon_helpers import drop, queue_jobs, wait_for
+from http_helpers import call, multipart, web_daemon, wait_long
+from test_daemon_helpers import drop, queue_jobs
 
 
 def _stl(mesh) -> bytes:
@@ -41,7 +41,7 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
     with web_daemon(root) as (running, base, key):
         reply = _upload(base, key, "box.stl", _stl(leaky_box()))
         assert reply.status == 201 and reply.headers["Location"].endswith("/api/files/local/box.stl")
-        job = wait_for(lambda: (j := _by_name(root, "box")) and j.state == "held" and j, what="the upload judged")
+        job = wait_long(lambda: (j := _by_name(root, "box")) and j.state == "held" and j, what="the upload judged")
         assert "leaks" in job.reasons[0]
         listed = call(base, "GET", "/api/queue").json()
         row = next(r for r in listed["jobs"] if r["id"] == job.id)
@@ -57,14 +57,14 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
                         headers=auth)
         assert released.status == 200 and released.json()["state"] == "ready"
         assert call(base, "POST", "/api/queue/start", body={}, headers=auth).json() == {"paused": False}
-        wait_for(lambda: _by_name(root, "box").state == "released", what="the handoff")
+        wait_long(lambda: _by_name(root, "box").state == "released", what="the handoff")
         for settings in ({"rules": ["/etc/passwd"]}, {"profile": "../../etc/x"}, {"units": "furlong"}):
             bad = call(base, "POST", f"/api/jobs/{job.id}/retry", body={"settings": settings}, headers=auth)
             assert bad.status == 400 and "error" in bad.json(), settings
         retried = call(base, "POST", f"/api/jobs/{job.id}/retry", body={"reason": "again", "settings": {"supports": True}},
                        headers=auth)
         assert retried.status == 200, retried.body
-        job = wait_for(lambda: (j := _by_name(root, "box")).state == "held" and j, what="the second judgement")
+        job = wait_long(lambda: (j := _by_name(root, "box")).state == "held" and j, what="the second judgement")
         assert job.settings.supports is True
         assert call(base, "POST", f"/api/jobs/{job.id}/remove", body={}, headers=auth).json()["state"] == "removed"
         detail = call(base, "GET", f"/api/jobs/{job.id}").json()
@@ -78,7 +78,7 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
 def test_printer_state_and_octoprint_shapes(tmp_path):
     root = tmp_path / "queue"
     with web_daemon(root) as (running, base, key):
-        printer = wait_for(lambda: (p := call(base, "GET", "/api/printer").json())["temperature"] and p,
+        printer = wait_long(lambda: (p := call(base, "GET", "/api/printer").json())["temperature"] and p,
                            what="a temperature report")
         assert printer["state"]["flags"]["operational"] is True and printer["state"]["text"] == "Operational"
         assert set(printer["temperature"]) >= {"tool0", "bed"}
@@ -112,8 +112,8 @@ def test_a_streaming_job_shows_percent_elapsed_and_eta_in_the_api_and_the_cli(tm
         running.printer.line_time_s = 0.004  # a stream of a few seconds: long enough to look at
         drop(root, "bracket.stl", _stl(good_bracket()))
         drop(root, "bracket.gcode", _gcode_with_m73())
-        view = wait_for(lambda: (v := call(base, "GET", "/api/printer").json()["gatekeeper"])["printing"]
-                        and (v["printing"]["progress"] or {}).get("lines_acked") and v, timeout_s=60,
+        view = wait_long(lambda: (v := call(base, "GET", "/api/printer").json()["gatekeeper"])["printing"]
+                        and (v["printing"]["progress"] or {}).get("lines_acked") and v,
                         what="progress of the stream")
         progress = view["printing"]["progress"]
         assert 0 < progress["percent"] < 100 and progress["source"] == "prusaslicer-m73"
@@ -130,7 +130,7 @@ def test_a_streaming_job_shows_percent_elapsed_and_eta_in_the_api_and_the_cli(tm
         cancel = call(base, "POST", f"/api/jobs/{job_id}/cancel", body={"reason": "test over"},
                       headers={"X-Api-Key": key})
         assert cancel.status == 200
-        job = wait_for(lambda: (j := _by_name(root, "bracket")).state == "cancelled" and j, what="the cancel")
+        job = wait_long(lambda: (j := _by_name(root, "bracket")).state == "cancelled" and j, what="the cancel")
         assert any(t.actor == "key alice" and "cancel requested: test over" in t.reason for t in job.transitions)
 
 

@@ -14,8 +14,8 @@ import io
 import pytest
 
 from gatekeeper.samples import leaky_box
-from http_helpers import web_daemon
-from test_daemon_helpers import drop, queue_jobs, wait_for
+from http_helpers import web_daemon, wait_long
+from test_daemon_helpers import drop, queue_jobs
 from test_report_browser import ARTIFACTS, Browser, browser  # noqa: F401 - browser is the fixture
 
 pytestmark = pytest.mark.browser
@@ -35,7 +35,7 @@ def _goto(browser: Browser, url: str, width: int = 1280, height: int = 900, *, m
     mark = len(browser.events)
     browser.call("Page.navigate", session=True, url=url)
     browser.wait_event("Page.loadEventFired", since=mark)
-    wait_for(lambda: browser.js("(document.body && document.body.dataset.ready === '1')"), what="the page to load its data")
+    wait_long(lambda: browser.js("(document.body && document.body.dataset.ready === '1')"), what="the page to load its data")
 
 
 def _click(browser: Browser, selector: str) -> None:
@@ -63,12 +63,12 @@ def _shot(browser: Browser, path, width: int, height: int, *, mobile: bool = Fal
 
 def _report_frame_runs(browser: Browser) -> bool:
     """The embedded report loaded in its own (sandboxed) frame and its script ran."""
-    frame = wait_for(lambda: next((t for t in browser.call("Target.getTargets")["targetInfos"]
+    frame = wait_long(lambda: next((t for t in browser.call("Target.getTargets")["targetInfos"]
                                    if t["type"] == "iframe" and "/reports/" in t["url"]), None), what="the report frame")
     session = browser.call("Target.attachToTarget", targetId=frame["targetId"], flatten=True)["sessionId"]
     page, browser.session = browser.session, session
     try:
-        return wait_for(lambda: browser.js("typeof gatekeeperReport === 'object' && document.title.startsWith('HOLD') "
+        return wait_long(lambda: browser.js("typeof gatekeeperReport === 'object' && document.title.startsWith('HOLD') "
                                            "&& document.readyState === 'complete'"), what="the report's script")
     finally:
         browser.session = page
@@ -84,13 +84,13 @@ def test_drop_hold_and_release_by_click(browser, tmp_path):
     root = tmp_path / "queue"
     with web_daemon(root) as (running, base, key):
         drop(root, f"{MARKUP_NAME}.stl", _stl(leaky_box()))  # dropped in the folder: uploads refuse such names
-        wait_for(lambda: any(j.decision for j in queue_jobs(root)), what="the markup-named job judged")
+        wait_long(lambda: any(j.decision for j in queue_jobs(root)), what="the markup-named job judged")
         mark = len(browser.events)
         _goto(browser, base + "/")
         assert browser.js("document.getElementById('login').hidden") is False
         _type(browser, "#login-key", key)
         _click(browser, "#login button")
-        wait_for(lambda: browser.js("document.getElementById('who').textContent") == "key alice", what="the login")
+        wait_long(lambda: browser.js("document.getElementById('who').textContent") == "key alice", what="the login")
         browser.js("window.__sameDocument = 1")
         data = base64.b64encode(_stl(leaky_box(size_mm=(24.0, 18.0, 12.0)))).decode()
         browser.js(f"""(function () {{ const bytes = Uint8Array.from(atob({data!r}), c => c.charCodeAt(0));
@@ -99,7 +99,7 @@ def test_drop_hold_and_release_by_click(browser, tmp_path):
             zone.dispatchEvent(new DragEvent('dragover', {{dataTransfer: transfer, bubbles: true, cancelable: true}}));
             zone.dispatchEvent(new DragEvent('drop', {{dataTransfer: transfer, bubbles: true, cancelable: true}}));
             }})()""")
-        wait_for(lambda: _row_state(browser, "box") == "held", timeout_s=60, what="the dropped box held on the page")
+        wait_long(lambda: _row_state(browser, "box") == "held", what="the dropped box held on the page")
         assert browser.js("window.__sameDocument") == 1  # shown by the event stream, not a reload
         assert _row_state(browser, MARKUP_NAME) is not None  # the markup name is a link's text
         assert browser.js("window.__pwned === undefined && document.querySelectorAll('#jobs img[src=x]').length === 0")
@@ -110,18 +110,18 @@ def test_drop_hold_and_release_by_click(browser, tmp_path):
         _goto(browser, base + "/")
         box = next(j for j in queue_jobs(root) if j.name == "box")
         _click(browser, f'#jobs tr[data-job="{box.id}"] a')
-        wait_for(lambda: browser.js(f"location.pathname === '/jobs/{box.id}' && (document.body && document.body.dataset.ready === '1')"),
+        wait_long(lambda: browser.js(f"location.pathname === '/jobs/{box.id}' && (document.body && document.body.dataset.ready === '1')"),
                  what="the job page")
         assert browser.js("document.getElementById('report').getAttribute('src')").startswith("/reports/")
         assert _report_frame_runs(browser)
         assert "held" in browser.js("document.getElementById('job-title').textContent")
         _type(browser, "#reason", "the open top is the design")
         _click(browser, 'button[data-action="release"]')
-        job = wait_for(lambda: (j := next(j for j in queue_jobs(root) if j.name == "box")).state != "held" and j,
+        job = wait_long(lambda: (j := next(j for j in queue_jobs(root) if j.name == "box")).state != "held" and j,
                        what="the release in the journal")
         entered = [t for t in job.transitions if t.to_state == "ready"][-1]
         assert entered.actor == "key alice" and entered.reason == "released by a person: the open top is the design"
-        wait_for(lambda: "key alice" in browser.js("document.getElementById('transitions').textContent"),
+        wait_long(lambda: "key alice" in browser.js("document.getElementById('transitions').textContent"),
                  what="the page to show who released it")
         _goto(browser, f"{base}/jobs/{box.id}", 1280, 1500)
         assert _report_frame_runs(browser)

@@ -12,8 +12,8 @@ import os
 import pytest
 
 from gatekeeper.samples import leaky_box
-from http_helpers import call, journal_snapshot, multipart, web_daemon
-from test_daemon_helpers import drop, queue_jobs, wait_for
+from http_helpers import call, journal_snapshot, multipart, web_daemon, wait_long
+from test_daemon_helpers import drop, queue_jobs
 
 
 def _stl(mesh) -> bytes:
@@ -29,8 +29,9 @@ def web(tmp_path_factory):
     root = tmp_path_factory.mktemp("web") / "queue"
     with web_daemon(root, max_upload_mb=0.01) as (running, base, key):
         drop(root, "box.stl", _stl(leaky_box()))
-        wait_for(lambda: [j for j in queue_jobs(root) if j.state == "held" and "notice" in j.transitions[-1].reason
-                          or j.transitions[-1].reason.startswith("printer shows")], what="the box held, its notice shown")
+        wait_long(lambda: [j for j in queue_jobs(root) if j.state == "held" and j.transitions
+                           and j.transitions[-1].reason.startswith(("printer shows", "no held notice"))],
+                  what="the box held, its notice shown")
         yield root, base, key
 
 
@@ -108,7 +109,7 @@ def test_a_session_needs_its_csrf_token_and_journals_the_key_name(web):
     entered = [t for t in queue_jobs(root)[0].transitions if t.to_state == "ready"][-1]
     assert entered.actor == "key alice" and entered.reason == "released by a person: checked the box"
     # the daemon hands it off (no G-code) and shows a notice: the journal is still before the next test
-    wait_for(lambda: queue_jobs(root)[0].transitions[-1].reason.startswith(("printer shows", "no handoff")),
+    wait_long(lambda: queue_jobs(root)[0].transitions[-1].reason.startswith(("printer shows", "no handoff")),
              what="the handoff notice")
 
 

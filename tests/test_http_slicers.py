@@ -17,8 +17,8 @@ import subprocess
 import pytest
 
 from gatekeeper.samples import bracket_gcode
-from http_helpers import call, web_daemon
-from test_daemon_helpers import queue_jobs, wait_for
+from http_helpers import call, web_daemon, wait_long
+from test_daemon_helpers import queue_jobs
 
 
 def _gcode(client: str) -> bytes:
@@ -34,8 +34,8 @@ def web(tmp_path_factory):
 
 
 def _judged(root, name):
-    return wait_for(lambda: next((j for j in queue_jobs(root) if j.name == name and j.decision), None),
-                    timeout_s=60, what=f"{name} judged")
+    return wait_long(lambda: next((j for j in queue_jobs(root) if j.name == name and j.decision), None),
+                    what=f"{name} judged")
 
 
 def test_prusaslicer_test_and_upload(web):
