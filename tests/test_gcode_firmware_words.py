@@ -45,6 +45,7 @@ def test_read_word_is_marlins_integer_reading_of_the_code(text, code, args):
     ("T0 M500", "M500"),  # Prusa before 3.9: the first M anywhere
     ("G1 X1 PRUSA FR", "PRUSA"),  # Prusa looks for "PRUSA" anywhere, before any G
     ("save_config", "SAVE_CONFIG"),  # Klipper upper-cases its extended commands
+    ("M117 a:M500", "M500"),  # Prusa printing from its SD card ends a line at ':' (and '#')
 ])
 def test_other_firmware_readings_of_a_line(text, expected):
     assert expected in {w.code for w in other_readings(text, read_word(text))}
@@ -68,6 +69,7 @@ def test_a_plain_line_has_no_other_reading_and_klipper_takes_codes_as_written():
     ("T0 M502", "gcode.forbidden_commands", "M502"),
     ("G1 X1 PRUSA FR", "gcode.forbidden_commands", "PRUSA"),
     ("SAVE_CONFIG", "gcode.forbidden_commands", "SAVE_CONFIG"),
+    ("M117 done#M502", "gcode.forbidden_commands", "M502"),
     ("M0104 S400", "gcode.hotend_temperature", "sets the hotend to 400 °C"),
     ("M0140 S200", "gcode.bed_temperature", "sets the bed to 200 °C"),
     ("SET_HEATER_TEMPERATURE HEATER=extruder TARGET=400", "gcode.hotend_temperature", "400 °C"),

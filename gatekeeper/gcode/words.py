@@ -16,7 +16,8 @@ share it. The rules come from the firmwares' own parsers:
   line, a line is cut at MAX_CMD_SIZE - 1 and its rest becomes the next command, the *first*
   ``*`` ends the checksummed part. Firmware/Marlin_main.cpp, ``process_commands``: ``M117`` and
   ``PRUSA`` are looked for anywhere in the line, then the first ``G`` anywhere, then (before 3.9)
-  the first ``M`` anywhere; spaces and tabs before the number; the number by strtol.
+  the first ``M`` anywhere; spaces and tabs before the number; the number by strtol. Reading
+  a file from its SD card, ``get_command`` also ends a line at ``#`` and ``:``.
 - Klipper (Klipper3d/klipper) klippy/gcode.py, ``_process_commands``: the line upper-cased and
   split into letter runs and values; the command is the first run and its value as written (so
   ``M0500`` is no command there), extended commands (``SAVE_CONFIG``,
@@ -64,7 +65,8 @@ class Word:
 # here too (Prusa skips them), so this reading is never narrower than either firmware's.
 _MARLIN_WORD = re.compile(r"[ \t]*(?:[Nn][ \t]*[-+]?\d+[ \t]*)?([A-Za-z])[ \t]*(\d+)(?:\.(\d+))?")
 _PAREN = re.compile(r"\([^)]*(?:\)|$)")
-_NEEDS_OTHERS = re.compile(r"[(\\]|PRUSA")  # a G or M line reads alike everywhere unless it holds these
+_NEEDS_OTHERS = re.compile(r"[(\\:#]|PRUSA")  # a G or M line reads alike everywhere unless it holds these
+_PRUSA_SD_BREAK = re.compile(r"[#:]")
 _PRUSA_M = re.compile(r"[ \t]*(\d+)")
 _KLIPPER_ARGS = re.compile(r"([A-Z_]+|[A-Z*])")  # klippy/gcode.py args_r
 _KLIPPER_NAME = re.compile(r"[A-Z][A-Z0-9_]*")  # what register_command accepts
@@ -112,7 +114,8 @@ def other_readings(command: str, primary: Word | None) -> list[Word]:
     """The commands other firmware builds may run for this line, beyond `primary` (`read_word`).
 
     Marlin built with PAREN_COMMENTS (``(x)M500``) or reading ``\\`` escapes (``M\\500``), Prusa's
-    anywhere-in-the-line search (``PRUSA FR``, ``T0 M500`` before 3.9) and Klipper's extended
+    anywhere-in-the-line search (``PRUSA FR``, ``T0 M500`` before 3.9), what follows a ``#`` or
+    ``:`` when Prusa prints the file from its SD card (``M117 a:M500``) and Klipper's extended
     commands; ``SET_HEATER_TEMPERATURE`` reads as the M104 / M140 it amounts to. Only readings
     that differ from `primary` are returned; [] for a plain G or M line (the usual case: one
     regex search).
@@ -123,6 +126,7 @@ def other_readings(command: str, primary: Word | None) -> list[Word]:
     for text in {command.replace("\\", ""), _PAREN.sub("", command), _PAREN.sub("", command.replace("\\", ""))}:
         found.append(read_word(text))
     found += _prusa_reading(command)
+    found += [read_word(part) for part in _PRUSA_SD_BREAK.split(command)[1:]]
     found += _klipper_reading(command)
     out: list[Word] = []
     for word in found:
