@@ -30,7 +30,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError, field_validator
 
 from gatekeeper.errors import ConfigError
 from gatekeeper.profile_selection import AUTO
@@ -55,23 +55,31 @@ Units = Literal["mm", "m", "inch", "cm"]  # what one unit of a model file is (mo
 UpAxis = Literal["x", "y", "z"]
 
 
+# The longest wait a setting may ask for: a week. Longer is a mistake, and near 1e9 s the
+# platform's timers overflow (threading.TIMEOUT_MAX): `timeout_s = inf` killed the printer thread.
+MAX_WAIT_S = 7 * 86400.0
+# The baud rates Linux's termios can set run from B50 to B4000000.
+MIN_BAUD, MAX_BAUD = 50, 4_000_000
+
+
 class _Strict(BaseModel):
     # Unknown keys are errors: a misspelt `pairing_wiat_s` must not silently fall back to a default.
-    model_config = ConfigDict(extra="forbid")
+    # inf and nan are no setting's value; booleans are TOML's true/false, never a string ("no").
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class PrinterSettings(_Strict):
     """The one printer this daemon instance drives (one instance per printer: gatekeeper@.service)."""
 
     port: str | None = None  # a device (/dev/ttyACM0), a pyserial URL, or sim://NAME for the simulator
-    baud: int = Field(115200, gt=0)
+    baud: StrictInt = Field(115200, ge=MIN_BAUD, le=MAX_BAUD)
     name: str = "printer"
     machine_type: str | None = None  # when set, the printer's M115 MACHINE_TYPE must match it
     release: Literal["auto", "stream", "sd", "handoff"] = "auto"  # auto: stream with G-code, handoff without
-    require_clear: bool = True  # after a print the printer waits for `gatekeeper printer clear`
-    timeout_s: float = Field(30.0, gt=0)  # per-command timeout of the link
-    reconnect_s: float = Field(5.0, gt=0)  # wait between attempts to reopen a lost port
-    sd_poll_s: float = Field(5.0, gt=0)  # M27 polling interval while an SD print runs
+    require_clear: StrictBool = True  # after a print the printer waits for `gatekeeper printer clear`
+    timeout_s: float = Field(30.0, gt=0, le=MAX_WAIT_S)  # per-command timeout of the link
+    reconnect_s: float = Field(5.0, gt=0, le=MAX_WAIT_S)  # wait between attempts to reopen a lost port
+    sd_poll_s: float = Field(5.0, gt=0, le=MAX_WAIT_S)  # M27 polling interval while an SD print runs
 
 
 class ResolutionSettings(_Strict):
@@ -96,24 +104,24 @@ class ResolutionSettings(_Strict):
 
 
 class WatchSettings(_Strict):
-    settle_s: float = Field(2.0, ge=0)  # size and mtime stable this long = the file is complete
-    pairing_wait_s: float = Field(10.0, ge=0)  # a model waits this long for its G-code (same stem)
-    rescan_s: float = Field(30.0, gt=0)  # full directory scan, for network shares where inotify misses writes
-    poll_s: float = Field(0.2, gt=0)  # main loop tick
+    settle_s: float = Field(2.0, ge=0, le=MAX_WAIT_S)  # size and mtime stable this long = the file is complete
+    pairing_wait_s: float = Field(10.0, ge=0, le=MAX_WAIT_S)  # a model waits this long for its G-code (same stem)
+    rescan_s: float = Field(30.0, gt=0, le=MAX_WAIT_S)  # full directory scan, for network shares where inotify misses writes
+    poll_s: float = Field(0.2, gt=0, le=MAX_WAIT_S)  # main loop tick
     max_file_mb: float = Field(2048.0, gt=0)  # larger files are held unread
 
 
 class AnalysisSettings(_Strict):
     homology: Literal["euler", "ripser"] = "euler"
-    persistence: bool = False
-    supports: bool = False
+    persistence: StrictBool = False
+    supports: StrictBool = False
     units: Units = "mm"
     up: UpAxis = "z"
-    timeout_s: float = Field(600.0, gt=0)  # an analysis running longer is stopped and the job failed
+    timeout_s: float = Field(600.0, gt=0, le=MAX_WAIT_S)  # an analysis running longer is stopped and the job failed
     worker_max_jobs: int = Field(50, gt=0)  # the worker process is replaced after this many jobs (bounded memory)
     workers: int | None = Field(None, ge=1)  # processes per analysis; None: one per core (at most 4) for big models
     reports: list[Literal["html", "png", "json"]] = Field(default_factory=lambda: ["json", "html", "png"])
-    toolpaths: bool = False  # also analyse the G-code's toolpaths when a job has a model and G-code
+    toolpaths: StrictBool = False  # also analyse the G-code's toolpaths when a job has a model and G-code
 
 
 class NotifySettings(_Strict):
@@ -122,7 +130,7 @@ class NotifySettings(_Strict):
     on: list[Literal["held", "failed", "interrupted", "cancelled", "released", "done", "awaiting_clear"]] = Field(
         default_factory=lambda: ["held", "failed", "interrupted"]
     )
-    timeout_s: float = Field(10.0, gt=0)
+    timeout_s: float = Field(10.0, gt=0, le=MAX_WAIT_S)
 
     @field_validator("webhook")
     @classmethod
@@ -217,7 +225,18 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         base = file.resolve().parent
         config.queue = _relative_to(base, config.queue)
         config.rules = [_relative_to(base, p) for p in config.rules]
-    return _apply_overrides(config, overrides or {})
+        line = line_of(key_lines(text), ("queue",))
+        _check_queue_folder(config.queue, f"line {line}: queue" if line else "queue (the default)", str(file))
+    config = _apply_overrides(config, overrides or {})
+    if (overrides or {}).get("queue") is not None:
+        _check_queue_folder(config.queue, "--queue", config.source)
+    return config
+
+
+def _check_queue_folder(folder: Path, key: str, source: str | None) -> None:
+    """The queue must be a folder, or not exist yet (the daemon makes it)."""
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{key}: {folder} is not a folder (the queue is a folder the daemon makes)", source)
 
 
 def config_from_text(text: str, *, source: str = "<config>") -> DaemonConfig:
