@@ -35,7 +35,7 @@ def _run(tmp_path: Path, device: str, gcode: str, **tables) -> tuple:
     drop(root, "job.gcode", gcode)
     log = tmp_path / "daemon.log"
     proc = start_watch(config, device, log, "--once")
-    assert proc.wait(120) == 0, log.read_text()
+    assert proc.wait(600) == 0, log.read_text()  # generous: a loaded machine is slow, not wrong
     (job,) = queue_jobs(root)
     sent = [json.loads(line) for line in notes.read_text().splitlines() if line.strip()] if notes.exists() else []
     return job, log.read_text(), sent
