@@ -19,7 +19,7 @@ or takes --gcode, and prints, best of --repeat, in one run on this machine:
   the paired-word scan (letters from a letters-only copy, all numbers of a chunk read by one
   numpy text-reader call);
 - gatekeeper toolpaths: ToolpathSource.from_gcode (parse + spooling the extruding segments);
-- gatekeeper analyse: analyze_gcode end to end (settings, toolpaths, topology, verdict);
+- gatekeeper analyse: judge_job end to end (settings, toolpaths, checks, topology, verdict);
 - parse .bgcode: the same job written by Prusa's libbgcode (pybgcode, the test extra) with
   PrusaSlicer's defaults (heatshrink 12/4 + MeatPack with comments), parsed (decoded in pure
   Python), once.
@@ -112,10 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the generated file")
     args = ap.parse_args(argv)
 
-    from gatekeeper.gcode.analysis import analyze_gcode
     from gatekeeper.gcode.parse import GcodeParser, read_settings
     from gatekeeper.gcode.source import ToolpathSource
-    from gatekeeper.profile import resolve_resolution
+    from gatekeeper.judge import JudgeOptions, judge_job
 
     tmp = None
     if args.gcode is None:
@@ -143,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                                          extrusion_width_mm=settings.get("extrusion_width_mm"))
 
     def analyse():
-        return analyze_gcode(path, resolution=resolve_resolution())
+        return judge_job(None, path, JudgeOptions())
 
     rows = [("read (4 MB chunks)", lambda: read_only(path)), ("line loop (baseline)", lambda: line_loop(path)),
             ("naive Python parser", lambda: naive_parse(path)),

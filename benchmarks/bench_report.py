@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from gatekeeper.analysis import analyze_model
+    from gatekeeper.judge import judge_outcome
     from gatekeeper.models.load import load_model
     from gatekeeper.report.html import write_html
     from gatekeeper.report.json import write_json
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def analyse():
             nonlocal outcome
-            outcome = analyze_model(model, resolution, points_only=True)
+            outcome = judge_outcome(analyze_model(model, resolution, points_only=True))
 
         t_analysis = _best(analyse, args.repeat)
         html, png, js = out / "r.html", out / "r.png", out / "r.json"

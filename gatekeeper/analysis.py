@@ -1,9 +1,10 @@
-"""One model + one Resolution -> an AnalysisReport with a verdict: the paper's analysis, end to end.
+"""One model + one Resolution -> an AnalysisReport (no verdict): the paper's analysis, end to end.
 
 This module joins the parts: it places the model on the bed, checks its extent before any
 grid exists, turns a mesh into a per-slab point source (densified) with a containment test,
-runs the layer topology (filled and empty space), the manifold3d reference, and the default
-verdict. It reads nothing but the model file (in `analyze_file`) and prints nothing.
+runs the layer topology (filled and empty space) and the manifold3d reference. The verdict is
+gatekeeper.judge's. It reads nothing but the model file (in `analyze_file`) and prints nothing.
+May import: results, errors, models, gcode, topology, reference (docs/architecture.md).
 
 Imports are deferred to the function that needs them: a bare point cloud never imports
 trimesh or manifold3d, and `gatekeeper analyze --help` imports no numpy at all.
@@ -14,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -24,6 +24,7 @@ from gatekeeper import __version__
 from gatekeeper.errors import ModelError, ResolutionError
 from gatekeeper.results import (
     SCHEMA_ANALYSIS,
+    AnalysisOutcome,
     AnalysisReport,
     EmptySpace,
     GraphSummary,
@@ -31,19 +32,15 @@ from gatekeeper.results import (
     ReferenceCheck,
     Resolution,
     Timings,
-    Verdict,
 )
 
 if TYPE_CHECKING:  # imported for annotations only; the real imports happen inside the functions
     from gatekeeper.models.model import LoadedModel
-    from gatekeeper.topology.pipeline import TopologyResult
-    from gatekeeper.topology.source import PointSource
 
 __all__ = [
     "AnalysisOutcome",
     "analyze_model",
     "analyze_file",
-    "default_verdict",
     "extent_problems",
     "GCODE_SUFFIXES",
     "MIN_EXTENT_MM",
@@ -57,32 +54,6 @@ MIN_EXTENT_MM = 1.0  # below this the file is almost surely in metres or inches
 # masks then hold ~0.5 GB, the most we allow on a print host; anything finer is an error.
 MAX_CELLS_PER_LAYER = 25_000_000
 MAX_LAYERS = 200_000  # a 10 m column at 0.05 mm: beyond this the layer height is a typo
-_MAX_LISTED = 3  # islands / leak places spelled out one by one in the reasons
-
-
-@dataclass
-class AnalysisOutcome:
-    """Everything one analysis produced, for the CLI, the report writers and the daemon.
-
-    Attributes
-    ----------
-    report : AnalysisReport
-        The published result (JSON schema "gatekeeper.analysis/1").
-    topology : TopologyResult or None
-        The Mapper graphs and per-layer views. None when the extent check held the job
-        before any grid was made (the report's verdict says why).
-    model : LoadedModel
-        The model placed on the bed: mm, min corner at (0, 0, 0).
-    source : PointSource or None
-        What the layers were rasterised from (vertices, densified mesh or toolpaths).
-    """
-
-    report: AnalysisReport
-    topology: "TopologyResult | None"
-    model: "LoadedModel"
-    source: "PointSource | None"
-
-
 # --------------------------------------------------------------------------- public API
 
 
@@ -92,12 +63,11 @@ def analyze_model(
     *,
     homology: str = "euler",
     persistence: bool = False,
-    supports: bool = False,
     points_only: bool = False,
     progress: Callable[[int, int], None] | None = None,
     workers: int | None = None,
 ) -> AnalysisOutcome:
-    """Analyse a loaded model at a printer resolution and judge it.
+    """Analyse a loaded model at a printer resolution (gatekeeper.judge decides the verdict).
 
     Parameters
     ----------
@@ -111,8 +81,6 @@ def analyze_model(
         each component's cell centres (the paper's way; same counts, much slower).
     persistence : bool
         Add each hole's size (and Ripser's birth/death with ``homology="ripser"``).
-    supports : bool
-        The job is printed with supports: islands become warnings instead of reasons to hold.
     points_only : bool
         Analyse a mesh's vertices alone as a bare point cloud (the paper's raw dragon): no
         densification, no mesh containment, no manifold3d reference.
@@ -127,7 +95,8 @@ def analyze_model(
     Returns
     -------
     AnalysisOutcome
-        ``report.timings_s.load`` is 0 here; `analyze_file` fills it in.
+        ``report.verdict`` is None; ``report.timings_s.load`` is 0 here (`analyze_file` fills it
+        in). A model that does not fit (`extent_problems`) has no layers and no topology.
 
     Raises
     ------
@@ -148,10 +117,10 @@ def analyze_model(
     placed = _place_on_bed(model, points_only=points_only)
     bounds = _bounds(placed.vertices)  # (2, 3) mm, min corner at the origin
 
-    problems = extent_problems(bounds, resolution) + _flat_problems(placed)
-    if problems:  # held before any grid is allocated: nothing below is worth computing
-        report = _held_report(placed, resolution, bounds, problems, homology, time.perf_counter() - t_start)
-        return AnalysisOutcome(report=report, topology=None, model=placed, source=None)
+    unfit = extent_problems(bounds, resolution) + _flat_problems(placed)
+    if unfit:  # the judge holds it: nothing below is worth computing
+        report = _unfit_report(placed, resolution, bounds, homology, time.perf_counter() - t_start)
+        return AnalysisOutcome(report=report, topology=None, model=placed, source=None, unfit=unfit)
 
     from gatekeeper.topology.pipeline import LayerGrid, run_topology
 
@@ -184,11 +153,9 @@ def analyze_model(
         solid=topology.solid,
         empty=empty,
         reference=reference,
-        verdict=Verdict(decision="release"),
         timings_s=Timings(analysis=t_analysis, reference=t_reference,
                           total=time.perf_counter() - t_start),
     )
-    report = report.model_copy(update={"verdict": default_verdict(report, supports=supports)})
     return AnalysisOutcome(report=report, topology=topology, model=placed, source=source)
 
 
@@ -202,10 +169,7 @@ def analyze_file(
     points_only: bool = False,
     homology: str = "euler",
     persistence: bool = False,
-    supports: bool = False,
     progress: Callable[[int, int], None] | None = None,
-    profile: Any = None,
-    gcode_checks: bool = False,
     workers: int | None = None,
 ) -> AnalysisOutcome:
     """Load a model file (or hand a G-code file to the toolpath analysis) and analyse it.
@@ -215,26 +179,17 @@ def analyze_file(
     path : str or Path
         STL/OBJ/PLY/OFF/3MF/point file (optionally .gz), or G-code (.gcode/.gco/.g/.bgcode).
     resolution : Resolution
-        See `analyze_model`. For G-code, the file's own slicer settings take precedence.
+        See `analyze_model`; used as given (gatekeeper.judge merges a G-code header's
+        settings into it first).
     units, up, scale_to_height_mm, points_only
         Passed to `gatekeeper.models.load.load_model`.
-    homology, persistence, supports, progress
-        See `analyze_model`. For G-code, ``supports=False`` leaves it to the toolpaths: an
-        island with support material below it only warns.
-    profile : PrinterProfile or None
-        For G-code: the printer the job is for, so its safety checks (temperatures, build
-        volume, nozzle) join the verdict. Models take the profile through `resolution`.
-    gcode_checks : bool
-        For G-code: run the safety checks even without a profile (refused commands such as
-        M500 and truncation need no printer). `gatekeeper analyze` sets it; the daemon leaves
-        it off because it runs `check_gcode` itself with its config's allow list.
-    workers : int or None
+    homology, persistence, progress, workers
         See `analyze_model`.
 
     Returns
     -------
     AnalysisOutcome
-        With ``report.timings_s.load`` (read + parse + weld) and ``total`` including it.
+        No verdict; ``report.timings_s.load`` (read + parse + weld) and ``total`` including it.
 
     Raises
     ------
@@ -243,10 +198,13 @@ def analyze_file(
     """
     t_start = time.perf_counter()
     path = Path(path)
+    if path.suffix.lower() in GCODE_SUFFIXES:    t_start = time.perf_counter()
+    path = Path(path)
     if path.suffix.lower() in GCODE_SUFFIXES:
-        return _analyze_gcode(path, resolution=resolution, homology=homology, persistence=persistence, workers=workers,
-                              supports=True if supports else None, progress=progress, profile=profile,
-                              checks=True if (gcode_checks or profile is not None) else None)
+        from gatekeeper.gcode.analysis import analyze_gcode
+
+        return analyze_gcode(path, resolution=resolution, homology=homology, persistence=persistence,
+                             progress=progress, workers=workers)
     # The topology stack (scipy.ndimage, networkx) takes ~0.5 s to import, about as long as
     # reading a big model; zlib and numpy's parsing release the GIL, so importing it on a
     # second thread while the file is read takes most of that off the wall clock.
@@ -257,74 +215,11 @@ def analyze_file(
     model = load_model(path, units=units, up=up, scale_to_height_mm=scale_to_height_mm, points_only=points_only)
     t_load = time.perf_counter() - t_start
     prefetch.join()
-    outcome = analyze_model(model, resolution, homology=homology, persistence=persistence, supports=supports,
-                            points_only=points_only, progress=progress, workers=workers)
+    outcome = analyze_model(model, resolution, homology=homology, persistence=persistence, points_only=points_only, progress=progress, workers=workers)
     timings = outcome.report.timings_s.model_copy(update={"load": t_load,
                                                           "total": time.perf_counter() - t_start})
     outcome.report = outcome.report.model_copy(update={"timings_s": timings})
     return outcome
-
-
-def default_verdict(report: AnalysisReport, *, supports: bool = False) -> Verdict:
-    """The verdict used until rule files exist: hold on leaks and islands, warn on the undecidable.
-
-    Parameters
-    ----------
-    report : AnalysisReport
-        A finished analysis (its own verdict is ignored).
-    supports : bool
-        Printed with supports: an island (a part that starts in mid-air) is then a warning.
-
-    Returns
-    -------
-    Verdict
-        "hold" with one sentence per reason when the model does not fit (under 1 mm, larger
-        than the build volume), the print leaks (inside air reaches outside air), or a part
-        starts in mid-air; "release" otherwise. Undetermined watertightness (a bare point
-        cloud with no enclosed air) and a mesh/print disagreement are warnings. Several
-        bodies that all stand on the first layer are fine.
-
-    Examples
-    --------
-    >>> from gatekeeper.results import EmptySpace, Leak
-    >>> leak = Leak(layer=3, z_mm=0.6, x_mm=12.4, y_mm=8.0)
-    >>> report = _example_report(EmptySpace(regions=1, enclosed_regions=0, watertight=False, leaks=[leak]))
-    >>> default_verdict(report).reasons
-    ['air inside reaches the outside at layer 3 (z 0.6 mm) near x 12.4, y 8.0']
-    """
-    reasons: list[str] = list(extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution))
-    warnings: list[str] = []
-    if report.layers == 0 and report.verdict.decision == "hold":  # held before the analysis (size, flat)
-        reasons += [r for r in report.verdict.reasons if r not in reasons]
-    if report.layers == 0 and reasons:  # held before the analysis: nothing else is known
-        return Verdict(decision="hold", reasons=reasons)
-
-    empty = report.empty
-    if empty.watertight is False:
-        reasons.append(_leak_sentence(report))
-    elif empty.watertight is None:
-        warnings.append(
-            "watertightness could not be decided: a bare point cloud has no inside, no air is enclosed, "
-            "and its walls are only a cell or two thick at this resolution"
-        )
-
-    view = report.solid if report.solid is not None else report.filled
-    island_sentences = _island_sentences(view)
-    if island_sentences:
-        if supports:
-            warnings.extend(s + " (printed with supports)" for s in island_sentences)
-        else:
-            reasons.extend(island_sentences)
-
-    ref = report.reference
-    if ref.applicable and ref.agrees is False and ref.explanation:
-        warnings.append(ref.explanation)
-    if empty.enclosed_voids:
-        warnings.append(
-            f"{empty.enclosed_voids} sealed cavit{'y' if empty.enclosed_voids == 1 else 'ies'} inside the part "
-            "(air enclosed by the print but outside the model; resin would be trapped there)"
-        )
-    return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings)
 
 
 def extent_problems(bounds_mm: np.ndarray, resolution: Resolution) -> list[str]:
@@ -524,9 +419,9 @@ def _model_info(model: "LoadedModel", bounds: np.ndarray, source: Any, *, densif
     )
 
 
-def _held_report(model: "LoadedModel", resolution: Resolution, bounds: np.ndarray, problems: list[str],
-                 homology: str, elapsed: float) -> AnalysisReport:
-    """The report of a job held on its extent: no layers, no graphs, the reasons."""
+def _unfit_report(model: "LoadedModel", resolution: Resolution, bounds: np.ndarray, homology: str,
+                  elapsed: float) -> AnalysisReport:
+    """The report of a model that does not fit (`extent_problems`): no layers, no graphs."""
     empty_graph = GraphSummary(nodes=0, edges=0, bodies=0, cycles=0, holes=0, islands=0,
                                max_components_per_layer=0)
     return AnalysisReport(
@@ -541,7 +436,6 @@ def _held_report(model: "LoadedModel", resolution: Resolution, bounds: np.ndarra
         empty=EmptySpace(regions=0, enclosed_regions=0, watertight=None,
                          inside_method="mesh" if model.is_mesh else "point-cloud"),
         reference=ReferenceCheck(applicable=model.is_mesh, status="not run: held before the analysis"),
-        verdict=Verdict(decision="hold", reasons=problems),
         timings_s=Timings(total=elapsed),
     )
 
@@ -568,58 +462,9 @@ def _prefetch(*modules: str):
     return thread
 
 
-def _analyze_gcode(path: Path, *, resolution: Resolution, **options: Any) -> AnalysisOutcome:
-    from gatekeeper.gcode.analysis import analyze_gcode
-
-    return analyze_gcode(path, resolution=resolution, **options)
-
-
-def _leak_sentence(report: AnalysisReport) -> str:
-    leaks = report.empty.leaks
-    if not leaks:
-        return "air inside the model reaches the outside air: the print is not watertight"
-    first = min(leaks, key=lambda leak: (leak.layer, leak.y_mm, leak.x_mm))
-    sentence = (f"air inside reaches the outside at layer {first.layer} (z {first.z_mm:.1f} mm) "
-                f"near x {first.x_mm:.1f}, y {first.y_mm:.1f}")
-    layers = sorted({leak.layer for leak in leaks})
-    if len(leaks) > 1:
-        span = f"layer {layers[0]}" if len(layers) == 1 else f"layers {layers[0]}-{layers[-1]}"
-        sentence += f"; the wall is open at {len(leaks)} places in {span}"
-    return sentence
-
-
-def _island_sentences(view: GraphSummary) -> list[str]:
-    islands = sorted(view.island_nodes, key=lambda i: (i.layer, i.component))
-    sentences = [
-        f"a part starts in mid-air at layer {i.layer} (z {i.z_mm:.1f} mm) near x {i.x_mm:.1f}, y {i.y_mm:.1f} "
-        "with nothing below it to stand on"
-        for i in islands[:_MAX_LISTED]
-    ]
-    total = max(view.islands, len(islands))
-    if total > len(sentences):
-        if sentences:
-            more = total - len(sentences)
-            sentences.append(f"{more} more part{'s start' if more != 1 else ' starts'} in mid-air")
-        else:
-            sentences.append(f"{total} part{'s' if total != 1 else ''} start{'' if total != 1 else 's'} in mid-air")
-    return sentences
-
-
 def _fmt_len(value: float) -> str:
     return f"{value:.3g}" if value < 10 else f"{value:.1f}"
 
 
 def _fmt_size(size) -> str:
     return " x ".join(f"{float(v):.1f}" if float(v) >= 1 else f"{float(v):.3g}" for v in size)
-
-
-def _example_report(empty: EmptySpace) -> AnalysisReport:
-    """A minimal 20 x 20 x 10 mm report around `empty`, for the doctests."""
-    graph = GraphSummary(nodes=10, edges=9, bodies=1, cycles=0, holes=0, islands=0, max_components_per_layer=1)
-    return AnalysisReport(
-        schema=SCHEMA_ANALYSIS, gatekeeper_version=__version__,
-        model=ModelInfo(path="part.stl", format="stl-binary", points=8, bounds_mm=[[0, 0, 0], [20, 20, 10]]),
-        resolution=Resolution(layer_height_mm=1.0, xy_mm=1.0, overlap_mm=0.5), layers=10, filled=graph,
-        empty=empty, reference=ReferenceCheck(status="NoError", manifold=True), verdict=Verdict(decision="release"),
-        timings_s=Timings(),
-    )

@@ -27,6 +27,7 @@ __all__ = [
     "load_profile",
     "list_profiles",
     "resolve_resolution",
+    "gcode_level",
     "default_overlap_mm",
 ]
 
@@ -206,6 +207,46 @@ def _origin(level: str, given: dict, field: str, profile: PrinterProfile | None)
     if not detail:
         return level
     return detail if detail.startswith(level) else f"{level} ({detail})"  # "gcode (...)" is not wrapped twice
+
+
+def gcode_level(settings: dict | None) -> dict:
+    """A G-code header's slicing values as the ``gcode=`` level of `resolve_resolution`.
+
+    Parameters
+    ----------
+    settings : dict or None
+        From `gatekeeper.gcode.parse.read_settings`.
+
+    Returns
+    -------
+    dict
+        layer_height_mm; xy_mm, the extrusion width, else the nozzle diameter (a line is about
+        one nozzle wide); nozzle_diameter_mm; each only when the file states it, and ``sources``
+        naming the header line it came from.
+
+    Examples
+    --------
+    >>> gcode_level({"layer_height_mm": 0.2, "settings_source": {"layer_height_mm": "; layer_height = 0.2"}})
+    {'layer_height_mm': 0.2, 'sources': {'layer_height_mm': '; layer_height = 0.2'}}
+    """
+    settings = settings or {}
+    said = settings.get("settings_source", {})
+    level: dict = {}
+    sources: dict = {}
+    if settings.get("layer_height_mm"):
+        level["layer_height_mm"] = float(settings["layer_height_mm"])
+        sources["layer_height_mm"] = said.get("layer_height_mm", "layer height")
+    if settings.get("extrusion_width_mm"):
+        level["xy_mm"] = float(settings["extrusion_width_mm"])
+        sources["xy_mm"] = said.get("extrusion_width_mm", "extrusion width")
+    if settings.get("nozzle_diameter_mm"):
+        level["nozzle_diameter_mm"] = float(settings["nozzle_diameter_mm"])
+        sources["nozzle_diameter_mm"] = said.get("nozzle_diameter_mm", "nozzle diameter")
+        if "xy_mm" not in level:
+            level["xy_mm"] = level["nozzle_diameter_mm"]
+            sources["xy_mm"] = f"{sources['nozzle_diameter_mm']} nozzle diameter"
+    level["sources"] = sources
+    return level
 
 
 def resolve_resolution(

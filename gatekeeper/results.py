@@ -13,11 +13,16 @@ Units: mm, mm^2, mm^3, seconds, unless a name says otherwise.
 
 from __future__ import annotations
 
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from gatekeeper.record_table import RecordTable
+
+if TYPE_CHECKING:  # annotations only: results.py imports no numeric stack
+    from gatekeeper.models.model import LoadedModel
+    from gatekeeper.topology.pipeline import TopologyResult
 
 __all__ = [
     "SCHEMA_ANALYSIS",
@@ -37,6 +42,7 @@ __all__ = [
     "Verdict",
     "Timings",
     "AnalysisReport",
+    "AnalysisOutcome",
 ]
 
 SCHEMA_ANALYSIS = "gatekeeper.analysis/1"
@@ -210,7 +216,7 @@ class AnalysisReport(_Model):
     solid: GraphSummary | None = None  # what a slicer fills: filled cells + enclosed air inside the model
     empty: EmptySpace
     reference: ReferenceCheck
-    verdict: Verdict
+    verdict: Verdict | None = None  # None until gatekeeper.judge decides
     timings_s: Timings
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
@@ -218,3 +224,32 @@ class AnalysisReport(_Model):
     def to_json(self, **kwargs) -> str:
         """The published JSON form (key "schema", not "schema_")."""
         return self.model_dump_json(by_alias=True, **kwargs)
+
+
+@dataclass
+class AnalysisOutcome:
+    """Everything one analysis produced, for the judge, the report writers and the daemon.
+
+    Attributes
+    ----------
+    report : AnalysisReport
+        The published result; its verdict is None until `gatekeeper.judge` fills it in.
+    topology : TopologyResult or None
+        The Mapper graphs and per-layer views. None when the analysis stopped early (`unfit`).
+    model : LoadedModel
+        The model placed on the bed (mm, min corner at the origin), or a G-code's toolpath preview.
+    source : PointSource or None
+        What the layers were rasterised from (vertices, densified mesh or toolpaths).
+    checks : list of RuleResult
+        The G-code safety checks run in the same pass as the toolpath analysis (empty for a model).
+    unfit : list of str
+        Why the analysis stopped before making any grid (too small, too large, flat): the judge
+        holds the job with these sentences.
+    """
+
+    report: AnalysisReport
+    topology: "TopologyResult | None"
+    model: "LoadedModel"
+    source: Any
+    checks: list[RuleResult] = field(default_factory=list)
+    unfit: list[str] = field(default_factory=list)

@@ -521,6 +521,40 @@ class _Measure:
     supported: bool = False  # a failure that support material already answers (G-code islands)
 
 
+_MAX_LISTED = 3  # islands spelled out one by one in a sentence
+
+
+def _leak_sentence(empty) -> str:
+    """Where inside air first reaches the outside, and how many places and layers leak."""
+    leaks = empty.leaks
+    if not leaks:
+        return "air inside the model reaches the outside air: the print is not watertight"
+    first = min(leaks, key=lambda leak: (leak.layer, leak.y_mm, leak.x_mm))
+    sentence = (f"air inside reaches the outside at layer {first.layer} (z {first.z_mm:.1f} mm) "
+                f"near x {first.x_mm:.1f}, y {first.y_mm:.1f}")
+    layers = sorted({leak.layer for leak in leaks})
+    if len(leaks) > 1:
+        span = f"layer {layers[0]}" if len(layers) == 1 else f"layers {layers[0]}-{layers[-1]}"
+        sentence += f"; the wall is open at {len(leaks)} places in {span}"
+    return sentence
+
+
+def _island_sentences(view: GraphSummary, supported: bool) -> list[str]:
+    """One clause per island (the first _MAX_LISTED), then how many more start in mid-air."""
+    islands = sorted(view.island_nodes, key=lambda i: (i.layer, i.component))
+    below = ", held up by the job's support material" if supported else " with nothing below it to stand on"
+    clauses = [f"a part starts in mid-air at layer {i.layer} (z {i.z_mm:.1f} mm) near x {i.x_mm:.1f}, "
+               f"y {i.y_mm:.1f}{below}" for i in islands[:_MAX_LISTED]]
+    total = max(view.islands, len(islands))
+    if total > len(clauses):
+        if clauses:
+            more = total - len(clauses)
+            clauses.append(f"{more} more part{'s start' if more != 1 else ' starts'} in mid-air")
+        else:
+            clauses.append(f"{total} part{'s' if total != 1 else ''} start{'' if total != 1 else 's'} in mid-air")
+    return clauses
+
+
 def _expectation(rule: Rule) -> str:
     check = rule.check
     if check == "watertight":
@@ -592,16 +626,11 @@ def _measure(report: AnalysisReport, rule: Rule) -> _Measure:
     if check == "watertight":
         tight = report.empty.watertight
         if tight is None:
-            return _Measure(None, None, "Watertightness is undetermined: no enclosed air and walls only a cell or "
-                            "two thick, so the print cannot be judged sealed or leaking.")
+            return _Measure(None, None, "watertightness could not be decided: a bare point cloud has no inside, "
+                            "no air is enclosed, and its walls are only a cell or two thick at this resolution")
         if tight:
             return _Measure(True, True, "The print is watertight: no inside air reaches the outside air.")
-        leaks = report.empty.leaks
-        where = ", ".join(f"layer {lk.layer} (z {lk.z_mm:.2f} mm) at x {lk.x_mm:.1f}, y {lk.y_mm:.1f} mm"
-                          for lk in leaks[:3])
-        more = f" and {len(leaks) - 3} more" if len(leaks) > 3 else ""
-        return _Measure(False, False, f"The print leaks: inside air reaches the outside"
-                        + (f" at {where}{more}." if leaks else "."))
+        return _Measure(False, False, _leak_sentence(report.empty))
     if check == "manifold":
         ref = report.reference
         if not ref.applicable or ref.manifold is None:
@@ -613,8 +642,9 @@ def _measure(report: AnalysisReport, rule: Rule) -> _Measure:
     if check == "enclosed_voids":
         voids = report.empty.enclosed_voids
         ok = _within(rule, voids)
-        return _Measure(voids, ok, f"{voids} sealed void(s) of air that is not part of the model's interior "
-                        f"(expected {expected})" + ("." if ok else ": resin or powder would be trapped there."))
+        sentence = (f"{voids} sealed cavit{'y' if voids == 1 else 'ies'} inside the part (air enclosed by the print "
+                    "but outside the model; resin would be trapped there)")
+        return _Measure(voids, ok, sentence + ("" if ok or rule.hi == 0 else f" (expected {expected})"))
     if check == "build_volume":
         volume = report.resolution.build_volume_mm
         (x0, y0, z0), (x1, y1, z1) = report.model.bounds_mm
@@ -641,15 +671,14 @@ def _measure(report: AnalysisReport, rule: Rule) -> _Measure:
                         f"places where the part splits and rejoins (expected {expected}).")
     if check == "islands":
         ok = _within(rule, graph.islands)
-        where = "; ".join(f"layer {i.layer} (z {i.z_mm:.2f} mm) at x {i.x_mm:.1f}, y {i.y_mm:.1f} mm"
-                          for i in graph.island_nodes[:3])
-        more = f" and {len(graph.island_nodes) - 3} more" if len(graph.island_nodes) > 3 else ""
-        text = f"The {view} has {graph.islands} island(s) starting in mid-air (expected {expected})"
+        if ok:
+            return _Measure(graph.islands, ok, f"The {view} has {graph.islands} island(s) starting in mid-air "
+                            f"(expected {expected}).")
         # G-code jobs know whether support material lies below each island
         supported = bool(graph.island_nodes) and all(i.supported is True for i in graph.island_nodes)
-        if supported and not ok:
-            return _Measure(graph.islands, ok, text + ": each stands on the job's support material.", supported=True)
-        return _Measure(graph.islands, ok, text + (f": {where}{more}." if where and not ok else "."))
+        sentence = "; ".join(_island_sentences(graph, supported))
+        return _Measure(graph.islands, ok, sentence + ("" if rule.hi == 0 else f" (expected {expected})"),
+                        supported=supported)
 
     # per-layer checks
     if _no_layers(graph, report):
@@ -733,10 +762,13 @@ def evaluate(report: AnalysisReport, rule_set: RuleSet, *, supports: bool = Fals
             severity = severity if passed else rule.undetermined  # the rule's policy decides alone
         else:
             passed = measure.passed
+        sentence = measure.sentence
+        if not passed and supports and not measure.supported and severity != rule.severity:
+            sentence += " (printed with supports)"  # the user's --supports is what lowered it
         results.append(RuleResult(name=rule.name, severity=severity, measured=measure.measured,
-                                  expected=_expectation(rule), passed=passed, sentence=measure.sentence,
+                                  expected=_expectation(rule), passed=passed, sentence=sentence,
                                   origins=list(rule.origins)))
         if not passed:
-            (reasons if severity == "hold" else warnings).append(f"{rule.name}: {measure.sentence}")
+            (reasons if severity == "hold" else warnings).append(f"{rule.name}: {sentence}")
     return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,
                    rules=results, rule_files=list(rule_set.files))

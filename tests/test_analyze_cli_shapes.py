@@ -76,7 +76,7 @@ def test_leaky_box_is_held_naming_the_open_wall(models, capsys):
     assert leaks and all(18.0 <= leak["x_mm"] <= 21.0 for leak in leaks)  # the open face is x = 20
     assert all(0 <= leak["y_mm"] <= 20 and 0 <= leak["layer"] < 10 for leak in leaks)
     (reason,) = [r for r in rep["verdict"]["reasons"] if "air inside" in r]
-    found = re.match(r"air inside reaches the outside at layer (\d+) \(z ([\d.]+) mm\) near x ([\d.]+), y ([\d.]+)",
+    found = re.match(r"watertight: air inside reaches the outside at layer (\d+) \(z ([\d.]+) mm\) near x ([\d.]+), y ([\d.]+)",
                      reason)
     assert found, reason
     layer, z, x, y = int(found[1]), float(found[2]), float(found[3]), float(found[4])
@@ -166,7 +166,7 @@ def test_human_summary_names_every_part_of_the_result(models, capsys):
     for needle in ("leaky.stl", "layer 1 mm (cli)", "xy 1 mm (cli)", "overlap 0.3 mm (cli)",
                    "build volume 200 x 200 x 200 mm (default)", "layers       11", "holes/layer",
                    "watertight: NO", "leaks", "reference    manifold3d", "verdict      HOLD",
-                   "reason:  air inside reaches the outside"):
+                   "reason:  watertight: air inside reaches the outside"):
         assert needle in text, needle
 
 

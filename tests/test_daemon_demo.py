@@ -18,7 +18,7 @@ def test_demo_judges_the_three_samples_and_writes_their_reports(tmp_path):
     assert {name: job.state for name, job in jobs.items()} == {
         "good": "awaiting_clear", "leaky": "held", "island": "held"}
     assert jobs["good"].last_acked == jobs["good"].lines_total > 1000
-    assert "leak" in jobs["leaky"].reasons[0] and "island" in jobs["island"].reasons[0]
+    assert "reaches the outside" in jobs["leaky"].reasons[0] and "mid-air" in jobs["island"].reasons[0]
     for job in jobs.values():
         assert (tmp_path / "queue" / job.reports["json"]).is_file()
         assert f"{job.id}  " in out and job.reasons[0] in out if job.reasons else True

@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 
 from gatekeeper.gcode import synth
-from gatekeeper.gcode.analysis import analyze_gcode, compare_with_model, gcode_resolution
+from gatekeeper.errors import ResolutionError
+from gatekeeper.gcode.analysis import analyze_gcode, compare_with_model
+from gatekeeper.gcode.parse import read_settings
 from gatekeeper.gcode.source import ToolpathSource, even_odd_mask
-from gatekeeper.profile import resolve_resolution
+from gatekeeper.judge import JudgeOptions, decide, judge_job
+from gatekeeper.profile import gcode_level, resolve_resolution
 from programs import require_program
 
 PRUSA_CONFIG = """\
@@ -33,6 +36,18 @@ max_print_height = 220
 @pytest.fixture(scope="module")
 def base():
     return resolve_resolution()
+
+
+def judged(path, *, model_report=None, profile=None):
+    """A G-code job through the judge: the header's resolution, the checks and the default rules."""
+    options = JudgeOptions(profile=profile)
+    if model_report is None:
+        return judge_job(None, path, options)
+    settings = read_settings(path)
+    res = resolve_resolution(profile=profile, gcode=gcode_level(settings))
+    out = analyze_gcode(path, resolution=res, settings=settings, model_report=model_report)
+    out.report = out.report.model_copy(update={"verdict": decide(out.report, [], options, Path(path))})
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +101,7 @@ def sliced_corpus(tmp_path_factory, prusa_slicer, corpus_dir):
 
 
 def test_real_slices_are_sealed_with_the_model_topology(sliced, base):
-    box = analyze_gcode(sliced["box"][1], resolution=base).report
+    box = judged(sliced["box"][1]).report
     assert box.model.format == "gcode"
     assert box.resolution.layer_height_mm == 0.2
     assert box.resolution.sources["layer_height_mm"] == "gcode (; layer_height = 0.2)"
@@ -96,7 +111,7 @@ def test_real_slices_are_sealed_with_the_model_topology(sliced, base):
     assert (box.solid.bodies, box.solid.holes, box.solid.islands) == (1, 0, 0)
     assert box.layers == 100  # 20 mm at 0.2 mm
     assert box.verdict.decision == "release", box.verdict.reasons
-    ring = analyze_gcode(sliced["ring"][1], resolution=base).report
+    ring = judged(sliced["ring"][1]).report
     assert ring.empty.watertight is True
     assert ring.solid.bodies == 1 and ring.layers == 25
     assert all(len(li.components) == 1 and li.components[0].holes == 1 for li in ring.solid.layers)
@@ -130,7 +145,7 @@ def _remove_wall(src: Path, dst: Path, layer: int) -> float:
 def test_a_removed_wall_segment_is_held_at_its_layer_and_xy(sliced, base, tmp_path):
     broken = tmp_path / "box-open.gcode"
     wall_x = _remove_wall(sliced["box"][1], broken, layer=40)
-    rep = analyze_gcode(broken, resolution=base).report
+    rep = judged(broken).report
     assert rep.empty.watertight is False
     assert rep.verdict.decision == "hold"
     layers = {leak.layer for leak in rep.empty.leaks}
@@ -142,17 +157,17 @@ def test_a_removed_wall_segment_is_held_at_its_layer_and_xy(sliced, base, tmp_pa
 
 def test_generated_gap_and_arcs(tmp_path, base):
     good = synth.write_gcode(synth.SliceJob(synth.cylinder(6), height_mm=3, arcs="ij"), tmp_path / "cyl.gcode")
-    rep = analyze_gcode(good, resolution=base).report
+    rep = judged(good).report
     assert rep.empty.watertight is True and rep.solid.bodies == 1 and rep.solid.holes == 0
     assert any("arcs" in n for n in rep.model.notes)
     r_form = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, arcs="r"), tmp_path / "ringr.gcode")
-    rep = analyze_gcode(r_form, resolution=base).report
+    rep = judged(r_form).report
     assert rep.empty.watertight is True
     assert all(li.components[0].holes == 1 for li in rep.solid.layers)
     # a 2 mm gap through both perimeters of layer 7 of a ring, at its outer wall's +x point
     gap = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, gap=(7, 108.0, 100.0), gap_radius_mm=1.0),
                             tmp_path / "gap.gcode")
-    rep = analyze_gcode(gap, resolution=base).report
+    rep = judged(gap).report
     assert rep.empty.watertight is False
     assert {leak.layer for leak in rep.empty.leaks} == {7}
     assert all(abs(leak.x_mm - 107.5) < 1.2 and abs(leak.y_mm - 100) < 1.2 for leak in rep.empty.leaks)
@@ -160,7 +175,7 @@ def test_generated_gap_and_arcs(tmp_path, base):
 
 def test_support_reaches_an_island_and_is_counted_apart(tmp_path, base):
     floating = synth.SliceJob(synth.box(10, 10), height_mm=2, z_start_mm=1.0, support=True)
-    rep = analyze_gcode(synth.write_gcode(floating, tmp_path / "sup.gcode"), resolution=base).report
+    rep = judged(synth.write_gcode(floating, tmp_path / "sup.gcode")).report
     view = rep.solid
     assert view.islands == 1 and view.island_nodes[0].supported is True
     assert view.island_nodes[0].layer == 5  # the part starts at z 1.0 = 5 layers of 0.2 mm
@@ -168,7 +183,7 @@ def test_support_reaches_an_island_and_is_counted_apart(tmp_path, base):
     assert any("support" in w for w in rep.verdict.warnings)
     assert any("support material:" in n for n in rep.model.notes)
     bare = synth.SliceJob(synth.box(10, 10), height_mm=2, z_start_mm=1.0, support=False)
-    rep = analyze_gcode(synth.write_gcode(bare, tmp_path / "nosup.gcode"), resolution=base).report
+    rep = judged(synth.write_gcode(bare, tmp_path / "nosup.gcode")).report
     assert rep.verdict.decision == "hold" and rep.solid.island_nodes[0].supported is False
     assert "mid-air at layer 5" in rep.verdict.reasons[0]
 
@@ -197,41 +212,43 @@ def test_even_odd_mask_cuts_holes():
     assert m.sum() == 100 - 16 and not m[5, 5] and m[1, 1]
 
 
-def test_resolution_inputs_feed_resolve_resolution(sliced):
-    from gatekeeper.gcode.analysis import resolution_inputs
-    from gatekeeper.gcode.parse import read_settings
-
-    res = resolve_resolution(cli={"layer_height_mm": 0.3}, gcode=resolution_inputs(read_settings(sliced["ring"][1])))
+def test_the_header_feeds_resolve_resolution(sliced):
+    res = resolve_resolution(cli={"layer_height_mm": 0.3}, gcode=gcode_level(read_settings(sliced["ring"][1])))
     assert res.layer_height_mm == 0.2 and res.sources["layer_height_mm"] == "gcode (; layer_height = 0.2)"
     assert res.xy_mm == pytest.approx(0.45) and res.nozzle_diameter_mm == 0.4
 
 
-def test_gcode_resolution_keeps_user_overlap_only_when_valid(base):
-    cli = resolve_resolution(cli={"layer_height_mm": 0.3, "overlap_mm": 0.25})
-    r = gcode_resolution({"layer_height_mm": 0.2, "extrusion_width_mm": 0.45,
-                          "settings_source": {"layer_height_mm": "; layer_height = 0.2"}}, cli)
-    assert r.layer_height_mm == 0.2 and r.overlap_mm == pytest.approx(0.1)  # 0.25 is not below 0.2
-    r = gcode_resolution({"nozzle_diameter_mm": 0.6, "settings_source": {"nozzle_diameter_mm": "; nozzle_diameter = 0.6"}}, base)
+def test_a_user_overlap_must_fit_the_headers_layer_height(base):
+    header = {"layer_height_mm": 0.2, "extrusion_width_mm": 0.45,
+              "settings_source": {"layer_height_mm": "; layer_height = 0.2"}}
+    r = resolve_resolution(cli={"layer_height_mm": 0.3}, gcode=gcode_level(header))
+    assert r.layer_height_mm == 0.2 and r.overlap_mm == pytest.approx(0.1)  # the default, from the header's height
+    with pytest.raises(ResolutionError, match=r"overlap 0.25 mm \(from cli\).*layer height 0.2 mm \(from gcode"):
+        resolve_resolution(cli={"layer_height_mm": 0.3, "overlap_mm": 0.25}, gcode=gcode_level(header))
+    r = resolve_resolution(gcode=gcode_level({"nozzle_diameter_mm": 0.6,
+                                              "settings_source": {"nozzle_diameter_mm": "; nozzle_diameter = 0.6"}}))
     assert r.xy_mm == 0.6 and r.sources["xy_mm"].startswith("gcode (; nozzle_diameter = 0.6")
+
+
 def test_cross_check_with_the_model(sliced, base, tmp_path):
     from gatekeeper.analysis import analyze_file
 
     stl, gcode = sliced["ring"]
-    tool = analyze_gcode(gcode, resolution=base).report
+    tool = judged(gcode).report
     res = tool.resolution
     model = analyze_file(stl, resolution=res).report
     same = compare_with_model(model, tool)
     assert same.agrees, same.sentences
     assert same.layers_compared >= 20
     # toolpaths of a different part (a box, no hole) disagree, layer by layer, in words
-    other = analyze_gcode(sliced["box"][1], resolution=base).report
+    other = judged(sliced["box"][1]).report
     diff = compare_with_model(model, other)
     assert not diff.agrees
     assert diff.sentences == [f"layers 1-{model.layers - 2}: the model has one hole, the toolpaths none"]
-    with_model = analyze_gcode(gcode, resolution=base, model_report=model).report
+    with_model = judged(gcode, model_report=model).report
     assert with_model.reference.agrees is True and with_model.reference.engine == "model vs toolpaths"
     # the box: one body, no holes, sealed, in both
-    box_tool = analyze_gcode(sliced["box"][1], resolution=base).report
+    box_tool = judged(sliced["box"][1]).report
     box_model = analyze_file(sliced["box"][0], resolution=box_tool.resolution).report
     assert box_model.empty.watertight is True and box_model.solid.bodies == 1
     box = compare_with_model(box_model, box_tool)
@@ -239,7 +256,7 @@ def test_cross_check_with_the_model(sliced, base, tmp_path):
     # a gap left in the toolpaths shows up against the model
     broken = tmp_path / "open.gcode"
     _remove_wall(sliced["box"][1], broken, layer=30)
-    open_rep = analyze_gcode(broken, resolution=base, model_report=box_model).report
+    open_rep = judged(broken, model_report=box_model).report
     assert open_rep.reference.agrees is False
     assert "the model is watertight but the toolpaths leak" in open_rep.reference.explanation
     assert open_rep.reference.explanation in open_rep.verdict.warnings
@@ -251,26 +268,26 @@ def test_cross_check_with_real_corpus_models(sliced_corpus, base):
 
     # the torus, whose first layers bridge over air (overhang perimeters only)
     t_stl, t_gcode = sliced_corpus["torus"]
-    t_tool = analyze_gcode(t_gcode, resolution=base).report
+    t_tool = judged(t_gcode).report
     assert t_tool.empty.watertight is True and t_tool.verdict.decision == "release", t_tool.verdict.reasons
     t_model = analyze_file(t_stl, resolution=t_tool.resolution, scale_to_height_mm=15.0).report
     torus = compare_with_model(t_model, t_tool)
     assert torus.agrees and torus.layers_compared >= 70, torus.sentences
     assert all(c.holes == 1 for li in t_tool.solid.layers for c in li.components)
     c_stl, c_gcode = sliced_corpus["cura_test"]
-    c_tool = analyze_gcode(c_gcode, resolution=base).report
+    c_tool = judged(c_gcode).report
     assert c_tool.empty.watertight is True and c_tool.verdict.decision == "release", c_tool.verdict.reasons
     c_model = analyze_file(c_stl, resolution=c_tool.resolution, scale_to_height_mm=c_tool.model.bounds_mm[1][2]).report
     c_cross = compare_with_model(c_model, c_tool)
     assert c_cross.agrees and c_cross.layers_compared >= 140, c_cross.sentences
     i_stl, i_gcode = sliced_corpus["idler"]
-    i_tool = analyze_gcode(i_gcode, resolution=base).report
+    i_tool = judged(i_gcode).report
     assert i_tool.empty.watertight is True and i_tool.solid.bodies == 1
     i_model = analyze_file(i_stl, resolution=i_tool.resolution, scale_to_height_mm=i_tool.model.bounds_mm[1][2]).report
     i_cross = compare_with_model(i_model, i_tool)
     assert i_cross.agrees and i_cross.layers_compared >= 38, i_cross.sentences
     # the corpus' own 20 mm box (CRLF ASCII STL) slices and cross-checks like the code-made one
-    box_tool = analyze_gcode(sliced_corpus["box"][1], resolution=base).report
+    box_tool = judged(sliced_corpus["box"][1]).report
     box_model = analyze_file(sliced_corpus["box"][0], resolution=box_tool.resolution).report
     assert box_tool.verdict.decision == "release" and box_tool.layers == 100, box_tool.verdict.reasons
     box = compare_with_model(box_model, box_tool)
@@ -279,14 +296,14 @@ def test_cross_check_with_real_corpus_models(sliced_corpus, base):
 
 def test_cura_flavoured_gcode(tmp_path, base):
     path = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, flavor="cura"), tmp_path / "cura.gcode")
-    rep = analyze_gcode(path, resolution=base).report
+    rep = judged(path).report
     assert rep.resolution.sources["layer_height_mm"] == "gcode (;Layer height:0.2)"
     assert rep.empty.inside_method == "toolpaths" and rep.empty.watertight is True
     assert rep.solid.bodies == 1 and all(li.components[0].holes == 1 for li in rep.solid.layers)
     assert rep.model.notes[0] == "sliced by cura"
     gap = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, flavor="cura", gap=(4, 108.0, 100.0)),
                             tmp_path / "cura-gap.gcode")
-    rep = analyze_gcode(gap, resolution=base).report
+    rep = judged(gap).report
     assert rep.empty.watertight is False and {leak.layer for leak in rep.empty.leaks} == {4}
 
 
@@ -319,7 +336,7 @@ def test_variable_layer_heights_are_layers_as_printed(tmp_path, base):
     list(parser.blocks())
     assert parser.summary.layer_z_mm == pytest.approx(zs)
     assert parser.summary.layer_height_mm == pytest.approx([0.2, 0.1, 0.1, 0.2, 0.2, 0.1, 0.1, 0.2])
-    rep = analyze_gcode(path, resolution=base).report
+    rep = judged(path).report
     assert rep.layers == 8  # one analysis layer per printed layer, whatever its height
     assert any(n.startswith("variable layer heights 0.1-0.2 mm") for n in rep.model.notes)
     assert rep.solid.bodies == 1 and rep.solid.islands == 0 and rep.empty.watertight is True
@@ -343,7 +360,7 @@ def test_real_support_material_reaches_the_island(tmp_path, prusa_slicer, base):
         gcode = tmp_path / f"{name}.gcode"
         subprocess.run([prusa_slicer, "--load", str(cfg), *extra, "--export-gcode", "--output", str(gcode), str(stl)],
                        check=True, capture_output=True, timeout=120)
-        reports[name] = analyze_gcode(gcode, resolution=base).report
+        reports[name] = judged(gcode).report
     bare, sup = reports["bare"], reports["supported"]
     for rep in (bare, sup):
         assert rep.solid.bodies == 1 and rep.solid.islands == 1 and rep.empty.watertight is True
@@ -364,7 +381,7 @@ def test_sequential_printing_two_objects_one_after_the_other(tmp_path, base):
     second = second[second.index(";LAYER_CHANGE"):]  # object B's layers, end and config
     both = tmp_path / "sequential.gcode"
     both.write_text(first + second)
-    rep = analyze_gcode(both, resolution=base).report
+    rep = judged(both).report
     assert rep.layers == 10 and rep.solid.bodies == 2 and rep.solid.islands == 0
     assert rep.empty.watertight is True and rep.verdict.decision == "release", rep.verdict.reasons
     assert max(len(li.components) for li in rep.solid.layers) == 2
@@ -398,7 +415,7 @@ def test_cross_check_names_a_layer_the_slicer_split(tmp_path, base):
     lines += ["M104 S0", "M84", "; layer_height = 0.2", "; nozzle_diameter = 0.4", "; perimeters extrusion width = 0.45mm"]
     gcode = tmp_path / "split.gcode"
     gcode.write_text("\n".join(lines) + "\n")
-    tool = analyze_gcode(gcode, resolution=base).report
+    tool = judged(gcode).report
     model = analyze_file_for(stl, tool)
     cross = compare_with_model(model, tool)
     assert not cross.agrees
@@ -455,7 +472,7 @@ def test_a_real_mk3s_job_with_prusas_start_gcode_passes_every_check(tmp_path, pr
     mk3s = load_profile("prusa-mk3s")
     results = check_gcode(gcode, profile=mk3s)
     assert all(r.passed for r in results), hold_reasons(results)
-    rep = analyze_gcode(gcode, resolution=resolve_resolution(profile=mk3s), profile=mk3s).report
+    rep = judged(gcode, profile=mk3s).report
     assert rep.verdict.decision == "release", rep.verdict.reasons
     assert rep.solid.bodies == 1  # the intro line in front of the bed is not a second body
     # the same job on an MK4 is held for the printer model
@@ -468,17 +485,17 @@ def test_a_purge_line_before_the_first_layer_is_not_part_of_the_part(tmp_path, b
     # Cura's start G-code draws its purge line before ;LAYER:0 and before any ;TYPE:
     purge = ["G1 Z0.3 F3000", "G0 X5 Y20", "G1 X5 Y180 E15 F1500", "G1 X5.4 Y180", "G1 X5.4 Y20 E30", "G92 E0"]
     job = synth.SliceJob(synth.box(10, 10), height_mm=1, flavor="cura", extra_start=purge)
-    out = analyze_gcode(synth.write_gcode(job, tmp_path / "purge.gcode"), resolution=base)
+    out = judged(synth.write_gcode(job, tmp_path / "purge.gcode"))
     rep = out.report
     assert rep.solid.bodies == 1 and rep.verdict.decision == "release"
     plain = synth.SliceJob(synth.box(10, 10), height_mm=1, flavor="cura")
-    ref = analyze_gcode(synth.write_gcode(plain, tmp_path / "plain.gcode"), resolution=base)
+    ref = judged(synth.write_gcode(plain, tmp_path / "plain.gcode"))
     assert out.source.stats.aux_segments == ref.source.stats.aux_segments + 2  # the two purge strokes
     # without any marker the purge strokes stand apart on the bed: the geometric rule keeps them out
     bare = tmp_path / "bare.gcode"
     bare.write_text("\n".join(ln for ln in (tmp_path / "purge.gcode").read_text().splitlines()
                               if not ln.startswith((";LAYER", ";TYPE"))) + "\n")
-    plain_rep = analyze_gcode(bare, resolution=base)
+    plain_rep = judged(bare)
     assert plain_rep.report.solid.bodies == 1 and plain_rep.report.verdict.decision == "release"
     assert plain_rep.source.stats.aux_segments >= 2
 

@@ -14,6 +14,7 @@ from gatekeeper.gcode.analysis import analyze_gcode
 from gatekeeper.gcode.bgcode import write_bgcode
 from gatekeeper.gcode.checks import check_gcode, hold_reasons, same_printer_model
 from gatekeeper.gcode.parse import GcodeParser, read_settings
+from gatekeeper.judge import JudgeOptions, judge_job
 from gatekeeper.profile import PrinterProfile, resolve_resolution
 
 MK4 = PrinterProfile(name="test-mk4", display_name="Test MK4", technology="fdm", firmware="prusa",
@@ -81,12 +82,11 @@ def test_truncated_files_are_held(tmp_path):
     r = _by_name(check_gcode(cfg, profile=MK4))["gcode.complete"]
     assert not r.passed and "config block" in r.sentence
     # a held job says so in the verdict of the analysis too
-    rep = analyze_gcode(half, resolution=resolve_resolution(), profile=MK4).report
+    rep = judge_job(None, half, JudgeOptions(profile=MK4)).report
     assert rep.verdict.decision == "hold" and any("truncated" in x for x in rep.verdict.reasons)
     # the config's allow list reaches the checks that ride on the analysis
     allowed = _job(tmp_path, "allowed", extra_start=["M500"])
-    assert analyze_gcode(allowed, resolution=resolve_resolution(), profile=MK4, allow=["M500"]).report.verdict.decision \
-        == "release"
+    assert judge_job(None, allowed, JudgeOptions(profile=MK4, allow=("M500",))).report.verdict.decision == "release"
 
 
 def test_temperatures_printer_model_and_nozzle(tmp_path):
@@ -112,7 +112,7 @@ def test_temperatures_printer_model_and_nozzle(tmp_path):
 
 def test_checks_join_the_analysis_verdict(tmp_path):
     path = _job(tmp_path, "both", extra_end=["M502"])
-    rep = analyze_gcode(path, resolution=resolve_resolution(), profile=MK4).report
+    rep = judge_job(None, path, JudgeOptions(profile=MK4)).report
     assert rep.verdict.decision == "hold"
     assert any("M502 resets the settings to factory defaults" in x for x in rep.verdict.reasons)
     assert {r.name for r in rep.verdict.rules} >= {"gcode.forbidden_commands", "gcode.build_volume"}
@@ -263,13 +263,13 @@ def test_bgcode_damage_is_a_clear_error(tmp_path):
         list(GcodeParser(tmp_path / "odd.bgcode").blocks())
 
 
-def test_checks_run_without_a_profile_and_with_the_resolutions_profile(tmp_path, monkeypatch):
+def test_checks_run_without_a_profile_and_with_a_profile(tmp_path, monkeypatch):
     from gatekeeper.profile import load_profile
 
     path = _job(tmp_path, "bare", extra_end=["M997"])
-    assert analyze_gcode(path, resolution=resolve_resolution()).report.verdict.rules == []  # not asked for
-    rep = analyze_gcode(path, resolution=resolve_resolution(), checks=True).report
-    names = {r.name for r in rep.verdict.rules}
+    assert analyze_gcode(path, resolution=resolve_resolution()).checks == []  # the analysis alone checks nothing
+    rep = judge_job(None, path, JudgeOptions()).report
+    names = {r.name for r in rep.verdict.rules if r.name.startswith("gcode.")}
     assert names == {"gcode.forbidden_commands", "gcode.complete", *LINE_CHECKS}  # no printer: no volume/temperature limits
     assert rep.verdict.decision == "hold" and "M997 starts a firmware update" in rep.verdict.reasons[0]
     (tmp_path / "profiles").mkdir()
@@ -277,8 +277,7 @@ def test_checks_run_without_a_profile_and_with_the_resolutions_profile(tmp_path,
         'display_name = "Tiny"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = 0.2\nxy_mm = 0.4\n'
         'nozzle_diameter_mm = 0.4\nbuild_volume_mm = [80, 80, 80]\nmax_hotend_c = 260\nmax_bed_c = 100\n')
     monkeypatch.setenv("GATEKEEPER_PROFILES", str(tmp_path / "profiles"))
-    res = resolve_resolution(profile=load_profile("tiny"))
-    rep = analyze_gcode(_job(tmp_path, "ok"), resolution=res, checks=True).report  # the part sits at x 94-106: off this bed
+    rep = judge_job(None, _job(tmp_path, "ok"), JudgeOptions(profile=load_profile("tiny"))).report  # at x 94-106: off this bed
     by_name = {r.name: r for r in rep.verdict.rules}
     assert not by_name["gcode.build_volume"].passed and "80 x 80 x 80 mm" in by_name["gcode.build_volume"].sentence
     assert rep.verdict.decision == "hold"
@@ -349,16 +348,25 @@ def test_same_printer_model_ignores_case_quotes_spaces_and_the_input_shaper_suff
 
 
 @pytest.mark.parametrize("printer_nozzle, same", [(0.4, True), (0.41, True), (0.42, False), (0.6, False)])
-def test_the_daemon_and_the_checks_agree_on_the_nozzle(tmp_path, printer_nozzle, same):
-    """The worker's check against the printer's own answer (M862.1) and check_gcode's rule use
-    one tolerance: a job is never released by one and held by the other for the same nozzle."""
-    from gatekeeper.daemon.worker import _printer_mismatch
-    from gatekeeper.gcode.parse import read_settings
+def test_the_printers_own_nozzle_is_checked_once_with_one_tolerance(tmp_path, printer_nozzle, same):
+    """The printer's own answer (M862.1) beats the profile, in the one nozzle check of the judge."""
     from gatekeeper.printer.query import PrinterInfo
 
     path = _job(tmp_path, "n", nozzle_mm=0.4)
-    info = {"nozzle_diameter_mm": printer_nozzle}
-    rule = _by_name(check_gcode(path, profile=MK4, printer_info=PrinterInfo.model_validate(info)))["gcode.nozzle"]
-    worker = [kind for kind, _ in _printer_mismatch(read_settings(path), MK4, info)]
-    assert rule.passed is same
-    assert ("nozzle" not in worker) is same
+    info = PrinterInfo.model_validate({"nozzle_diameter_mm": printer_nozzle})
+    verdict = judge_job(None, path, JudgeOptions(profile=MK4, printer_info=info)).report.verdict
+    nozzle = [r for r in verdict.rules if r.name == "gcode.nozzle"]
+    assert len(nozzle) == 1 and nozzle[0].passed is same
+    assert (verdict.decision == "release") is same, verdict.reasons
+    assert same or verdict.reasons == [nozzle[0].sentence]
+
+
+def test_the_printers_own_model_beats_the_profiles(tmp_path):
+    from gatekeeper.printer.query import PrinterInfo
+
+    path = _job(tmp_path, "m")  # sliced for an MK4, and MK4 is the profile
+    info = PrinterInfo.model_validate({"printer_model": "MINI"})
+    verdict = judge_job(None, path, JudgeOptions(profile=MK4, printer_info=info)).report.verdict
+    assert verdict.decision == "hold"
+    (reason,) = verdict.reasons
+    assert reason.startswith("sliced for a MK4") and reason.endswith("but the printer reports a MINI")

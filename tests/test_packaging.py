@@ -28,7 +28,7 @@ def test_a_wheel_install_finds_the_shipped_profiles_and_default_rules(tmp_path):
                    check=True, capture_output=True, timeout=300)
     probe = (
         "import gatekeeper, gatekeeper.profile as p\n"
-        "from gatekeeper.daemon.worker import default_rules_path\n"
+        "from gatekeeper.judge import default_rules_path\n"
         "print(gatekeeper.__file__)\n"
         "print(','.join(p.list_profiles()))\n"
         "print(default_rules_path())\n"

@@ -21,10 +21,12 @@ baseline of benchmarks/bench_analysis.py on this machine.
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import pytest
 
 from gatekeeper.analysis import analyze_model
+from gatekeeper.judge import JudgeOptions, decide
 from gatekeeper.models.containment import MeshContainment
 from gatekeeper.models.load import load_model
 from gatekeeper.profile import resolve_resolution
@@ -133,4 +135,4 @@ def test_islands_where_the_dragon_starts_in_mid_air(raw, densified):
     for rep in (raw.report, densified.report):
         islands = [(i.layer, round(i.x_mm), round(i.y_mm)) for i in rep.filled.island_nodes]
         assert [layer for layer, _, _ in islands] == [14, 17, 18, 22]
-        assert rep.verdict.decision == "hold"
+        assert decide(rep, [], JudgeOptions(), Path(rep.model.path)).decision == "hold"

@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from gatekeeper.analysis import analyze_model
+from gatekeeper.judge import judge_outcome
 from gatekeeper.models.model import LoadedModel
 from gatekeeper.report.html import write_html
 from gatekeeper.results import Resolution
@@ -220,7 +221,7 @@ def _bracket_outcome(name: str):
     mesh = good_bracket()
     model = LoadedModel(path=name, format="stl-binary", vertices=np.asarray(mesh.vertices, dtype=np.float64),
                         faces=np.asarray(mesh.faces, dtype=np.int64))
-    return analyze_model(model, Resolution(layer_height_mm=0.3, xy_mm=0.3, overlap_mm=0.15))
+    return judge_outcome(analyze_model(model, Resolution(layer_height_mm=0.3, xy_mm=0.3, overlap_mm=0.15)))
 
 
 def _canvas_hash(b: Browser, canvas_id: str) -> str:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gatekeeper.analysis import analyze_model
+from gatekeeper.judge import JudgeOptions, judge_job, judge_outcome
 from gatekeeper.models.model import LoadedModel
 from gatekeeper.report.html import MAX_POINTS, MAX_SLICES, render_html, report_data, write_html
 from gatekeeper.report.layout import graph_columns
@@ -26,14 +27,14 @@ def cloud_outcome(mesh, name="part.stl", count=60000, resolution=RES, seed=3):
 
     points, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
     model = LoadedModel(path=name, format="xyz", vertices=np.asarray(points), faces=None)
-    return analyze_model(model, resolution)
+    return judge_outcome(analyze_model(model, resolution))
 
 
 def mesh_outcome(mesh, name="part.stl", resolution=RES, **kwargs):
     """A real analysis of a triangle mesh (densified source, mesh containment, manifold3d)."""
     model = LoadedModel(path=name, format="stl-binary", vertices=np.asarray(mesh.vertices, dtype=np.float64),
                         faces=np.asarray(mesh.faces, dtype=np.int64))
-    return analyze_model(model, resolution, **kwargs)
+    return judge_outcome(analyze_model(model, resolution, **kwargs))
 
 
 def washer_mesh(outer=10.0, inner=4.0, height=4.0):
@@ -228,12 +229,10 @@ def test_layout_separates_nodes_with_one_centroid():
 
 
 def test_gcode_report_shows_the_toolpaths(tmp_path):
-    from gatekeeper.gcode.analysis import analyze_gcode
     from gatekeeper.samples import write_samples
 
     paths = write_samples(tmp_path)
-    outcome = analyze_gcode(paths["good.gcode"], resolution=Resolution(layer_height_mm=0.3, xy_mm=0.4,
-                                                                       overlap_mm=0.15))
+    outcome = judge_job(None, paths["good.gcode"], JudgeOptions())
     data = report_data(outcome)
     # the 3D view samples the toolpath source (far more points than the moves' end points)
     assert len(data["points"]["layer"]) == MAX_POINTS > len(outcome.model.vertices)
@@ -271,11 +270,9 @@ def test_a_huge_empty_graph_is_drawn_merged_per_layer_and_region(monkeypatch, tm
     from collections import defaultdict
 
     import gatekeeper.report.html as html
-    from gatekeeper.gcode.analysis import analyze_gcode
     from gatekeeper.samples import write_samples
 
-    outcome = analyze_gcode(write_samples(tmp_path)["good.gcode"],
-                            resolution=Resolution(layer_height_mm=0.3, xy_mm=0.4, overlap_mm=0.15))
+    outcome = judge_job(None, write_samples(tmp_path)["good.gcode"], JudgeOptions())
     full = outcome.topology.empty_graph
     assert report_data(outcome)["empty_merged"] is False  # small: drawn as it is
     monkeypatch.setattr(html, "MAX_EMPTY_EDGES", 10)

@@ -15,12 +15,13 @@ EXAMPLES = ROOT / "rules" / "examples"
 
 @pytest.fixture(scope="module")
 def gcode_outcome(tmp_path_factory):
-    from gatekeeper.gcode.analysis import analyze_gcode
+    from gatekeeper.judge import JudgeOptions, judge_job
     from gatekeeper.samples import write_samples
 
     folder = tmp_path_factory.mktemp("samples")
     paths = write_samples(folder)
-    return analyze_gcode(paths["good.gcode"], resolution=Resolution(layer_height_mm=0.3, xy_mm=0.4, overlap_mm=0.15))
+    # the header's layer height (0.5 mm) wins over the user's 0.3
+    return judge_job(None, paths["good.gcode"], JudgeOptions(cli={"layer_height_mm": 0.3, "overlap_mm": 0.15}))
 
 
 def test_good_bracket_gcode_passes_its_rules(gcode_outcome):
@@ -141,21 +142,21 @@ def test_resin_rules_hold_a_sealed_cavity():
 
 
 @pytest.mark.parametrize("supports", [False, True])
-def test_default_rules_decide_as_the_default_verdict(supports):
+def test_default_rules_judge_the_samples(supports):
     import manifold3d
     import trimesh
 
     from gatekeeper import samples
-    from gatekeeper.analysis import default_verdict
 
     hollow = manifold3d.Manifold.cube([20, 20, 20]) - manifold3d.Manifold.cube([10, 10, 10]).translate([5, 5, 5])
     m = hollow.to_mesh()
     meshes = {"good": samples.good_bracket(), "leaky": samples.leaky_box(), "island": samples.island_block(),
               "hollow": trimesh.Trimesh(m.vert_properties[:, :3], m.tri_verts, process=True)}
     default = load_rule_set([ROOT / "rules" / "default.toml"])
+    failed = {}
     for name, mesh in meshes.items():
-        report = _mesh_report(mesh, f"{name}.stl")
-        ours, theirs = evaluate(report, default, supports=supports), default_verdict(report, supports=supports)
-        assert ours.decision == theirs.decision, (name, ours.reasons, theirs.reasons)
-        assert len(ours.reasons) == len(theirs.reasons), name
-        assert bool(ours.warnings) == bool(theirs.warnings), (name, ours.warnings, theirs.warnings)
+        verdict = evaluate(_mesh_report(mesh, f"{name}.stl"), default, supports=supports)
+        failed[name] = (verdict.decision, sorted(r.name for r in verdict.rules if not r.passed))
+    island = ("release" if supports else "hold", ["no islands"])
+    assert failed == {"good": ("release", []), "leaky": ("hold", ["watertight"]), "island": island,
+                      "hollow": ("release", ["no sealed cavities"])}

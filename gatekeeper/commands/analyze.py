@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gatekeeper.commands.progress import ProgressBar
-from gatekeeper.errors import GatekeeperError, ResolutionError
+from gatekeeper.errors import GatekeeperError
 
 __all__ = ["add_arguments", "run", "ProgressBar", "format_summary"]
 
@@ -75,35 +75,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Analyse ``args.model`` and return 0 (release) or 1 (hold); GatekeeperError -> exit 2 in cli.py."""
-    from gatekeeper.analysis import analyze_file
+    """Judge ``args.model`` and return 0 (release) or 1 (hold); GatekeeperError -> exit 2 in cli.py."""
+    from gatekeeper.analysis import GCODE_SUFFIXES
+    from gatekeeper.judge import judge_job
 
-    resolution, profile = _resolution(args)
-    progress = None if args.quiet else ProgressBar.for_stderr()
+    options = _options(args)
+    options.progress = None if args.quiet else ProgressBar.for_stderr()
+    is_gcode = Path(args.model).suffix.lower() in GCODE_SUFFIXES
     try:
-        outcome = analyze_file(
-            args.model,
-            resolution=resolution,
-            gcode_checks=True,
-            units=args.units,
-            up=args.up,
-            scale_to_height_mm=args.scale_to_height,
-            points_only=args.points_only,
-            homology=args.homology,
-            persistence=args.persistence,
-            supports=args.supports,
-            progress=progress,
-            profile=profile,
-            workers=args.workers,
-        )
+        outcome = judge_job(None if is_gcode else args.model, args.model if is_gcode else None, options)
     finally:
-        if progress is not None:
-            progress.close()
+        if options.progress is not None:
+            options.progress.close()
 
-    if args.rules:
-        verdict = _rules_verdict(args, outcome.report)  # loads (and so checks) the rule files in any case
-        if outcome.topology is not None:  # a job held on its extent has nothing the rules could measure
-            outcome.report = outcome.report.model_copy(update={"verdict": verdict})
     if args.graph:
         _write_graphs(outcome, Path(args.graph))
     if args.report:
@@ -124,33 +108,20 @@ def run(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- resolution
 
 
-def _resolution(args: argparse.Namespace):
-    """(Resolution, PrinterProfile or None): CLI values over the profile's over the defaults, with origins."""
-    from gatekeeper.profile import load_profile, resolve_resolution
+def _options(args: argparse.Namespace):
+    """The JudgeOptions of the command line: CLI resolution values over the profile's over the defaults."""
+    from gatekeeper.judge import JudgeOptions
+    from gatekeeper.profile import load_profile
 
-    cli: dict[str, Any] = {}
-    if args.layer_height is not None:
-        cli["layer_height_mm"] = args.layer_height
-    if args.xy_resolution is not None:
-        cli["xy_mm"] = args.xy_resolution
-    if args.overlap is not None:
-        cli["overlap_mm"] = args.overlap
-    profile = load_profile(args.profile) if args.profile else None
-    resolution = resolve_resolution(profile=profile, cli=cli or None)
-    dz, o = resolution.layer_height_mm, resolution.overlap_mm
-    if not (0 < o < dz):  # also checked by resolve_resolution; said here so it is never a traceback
-        raise ResolutionError(f"--overlap {o:g} mm must be greater than 0 and less than the layer height {dz:g} mm")
-    return resolution, profile
+    cli = {"layer_height_mm": args.layer_height, "xy_mm": args.xy_resolution, "overlap_mm": args.overlap}
+    return JudgeOptions(
+        profile=load_profile(args.profile) if args.profile else None,
+        cli={k: v for k, v in cli.items() if v is not None}, rules=[Path(p) for p in args.rules],
+        supports=args.supports, homology=args.homology, persistence=args.persistence, units=args.units,
+        up=args.up, scale_to_height_mm=args.scale_to_height, points_only=args.points_only, workers=args.workers)
 
 
 # --------------------------------------------------------------------------- outputs
-
-
-def _rules_verdict(args: argparse.Namespace, report):
-    from gatekeeper.rules import evaluate, load_rule_set
-
-    rule_set = load_rule_set([Path(p) for p in args.rules])
-    return evaluate(report, rule_set, supports=args.supports)
 
 
 def _call_writer(module_name: str, function: str, outcome, path: str) -> None:

@@ -8,9 +8,9 @@ killed when an analysis exceeds its timeout. On Linux the worker asks the kernel
 when the daemon dies (PR_SET_PDEATHSIG), so a kill -9 of the daemon leaves no analysis
 writing reports behind the restarted daemon's back.
 
-`judge(request)` is the whole decision for one job and can be called in-process too (tests,
-`gatekeeper analyze`-like use); it never raises: a GatekeeperError becomes a hold with its
-one-line message, anything else a failure with the exception named.
+`judge(request)` hands one job to gatekeeper.judge (the path `gatekeeper analyze` takes too),
+writes its reports, and never raises: a GatekeeperError becomes a hold with its one-line
+message, anything else a failure with the exception named. It can be called in-process (tests).
 """
 
 from __future__ import annotations
@@ -25,12 +25,9 @@ from pathlib import Path
 
 from gatekeeper.profile_selection import AUTO
 
-__all__ = ["JudgeRequest", "JudgeResult", "judge", "AnalysisWorker", "default_rules_path", "gcode_analysis_available",
-           "worker_main"]
+__all__ = ["JudgeRequest", "JudgeResult", "judge", "AnalysisWorker", "worker_main"]
 
 log = logging.getLogger(__name__)
-
-_RESOLUTION_KEYS = ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm", "nozzle_diameter_mm")
 
 
 @dataclass
@@ -73,24 +70,6 @@ class JudgeResult:
     seconds: float = 0.0
 
 
-def default_rules_path() -> Path | None:
-    """rules/default.toml as shipped (source checkout or installed wheel), when there is one."""
-    from gatekeeper.paths import shipped_dir
-
-    candidate = shipped_dir("rules") / "default.toml"
-    return candidate if candidate.is_file() else None
-
-
-def gcode_analysis_available() -> bool:
-    try:
-        import gatekeeper.gcode.analysis  # noqa: F401
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("gatekeeper"):
-            return False
-        raise
-    return True
-
-
 def judge(request: JudgeRequest) -> JudgeResult:
     """Decide one job. Never raises (see the module docstring)."""
     from gatekeeper.errors import GatekeeperError
@@ -126,63 +105,24 @@ def _check_bytes(request: JudgeRequest, when: str) -> None:
 
 
 def _judge(request: JudgeRequest) -> JudgeResult:
-    from gatekeeper.profile import resolve_resolution
+    from gatekeeper.judge import JudgeOptions, judge_job
     from gatekeeper.profile_selection import choose_profile
 
-    reasons: list[str] = []
-    warnings: list[str] = []
-    extra_rules: list = []
     choice = choose_profile(request.profile, request.printer_info)  # "auto": what the printer says it is
-    profile = choice.profile
-    settings: dict = {}
-    gcode = Path(request.gcode_path) if request.gcode_path else None
-    model = Path(request.model_path) if request.model_path else None
-    if gcode is not None:
-        from gatekeeper.gcode.parse import read_settings
+    info = None
+    if request.printer_info:
+        from gatekeeper.printer.query import PrinterInfo
 
-        settings = read_settings(gcode)
-    gcode_levels = {k: settings[k] for k in ("layer_height_mm", "nozzle_diameter_mm") if settings.get(k) is not None}
-    if gcode_levels:
-        gcode_levels["sources"] = {k: f"gcode ({v})" for k, v in settings.get("settings_source", {}).items()}
-    resolution = resolve_resolution(profile=profile, cli=_only(request.cli_resolution),
-                                    printer=_only(request.printer_hints), gcode=gcode_levels)
-    resolution = resolution.model_copy(update={"sources": {**resolution.sources, "profile": choice.source}})
-    if gcode is not None:
-        checked = _check_gcode(gcode, profile, request)
-        failed = {r.name.rsplit(".", 1)[-1] for r in checked if not r.passed}
-        # what the printer itself reports (M862.3 / M862.1 answers) must match too; the G-code
-        # checks may judge against the profile only, so this is checked here, once per kind
-        for kind, problem in _printer_mismatch(settings, profile, request.printer_info):
-            if kind not in failed:
-                reasons.append(problem)
-        for rule in checked:
-            if not rule.passed:
-                (reasons if rule.severity == "hold" else warnings).append(rule.sentence)
-        extra_rules += checked
-
-    if model is not None:
-        outcome = _analyze(model, resolution, request)
-    elif gcode is not None:
-        if not gcode_analysis_available():
-            raise _gcode_only_error(gcode)
-        outcome = _analyze(gcode, resolution, request)
-    else:
-        from gatekeeper.errors import ModelError
-
-        raise ModelError("the job holds no model and no G-code")
-
-    if model is not None and gcode is not None and request.toolpaths and gcode_analysis_available():
-        toolpath = _analyze(gcode, resolution, request)
-        if toolpath.report.verdict.decision == "hold":
-            reasons += [f"toolpaths: {r}" for r in toolpath.report.verdict.reasons]
-
-    verdict = _verdict(outcome, model or gcode, request)
-    reasons = verdict.reasons + [r for r in reasons if r not in verdict.reasons]
-    warnings = verdict.warnings + [w for w in warnings if w not in verdict.warnings]
-    decision = "hold" if reasons else "release"
-    verdict = verdict.model_copy(update={"decision": decision, "reasons": reasons, "warnings": warnings,
-                                         "rules": verdict.rules + extra_rules})
-    outcome.report = outcome.report.model_copy(update={"verdict": verdict})
+        info = PrinterInfo.model_validate(request.printer_info)
+    options = JudgeOptions(
+        profile=choice.profile, profile_source=choice.source, cli=dict(request.cli_resolution),
+        printer=dict(request.printer_hints),
+        printer_info=info, rules=[Path(p) for p in request.rules], supports=request.supports,
+        homology=request.homology, persistence=request.persistence, units=request.units, up=request.up,
+        scale_to_height_mm=request.scale_to_height_mm, allow=tuple(request.gcode_allow), toolpaths=request.toolpaths, workers=request.workers)
+    outcome = judge_job(request.model_path, request.gcode_path, options)
+    verdict = outcome.report.verdict
+    warnings = list(verdict.warnings)
     reports = _write_reports(outcome, request, warnings)
     report = outcome.report
     summary = {
@@ -193,88 +133,8 @@ def _judge(request: JudgeRequest) -> JudgeResult:
         "watertight": report.empty.watertight,
         "analysis_s": round(report.timings_s.total, 3),
     }
-    return JudgeResult(request.job_id, decision, reasons=reasons, warnings=warnings, reports=reports,
-                       resolution=report.resolution.model_dump(), summary=summary)
-
-
-def _only(values: dict | None) -> dict:
-    return {k: v for k, v in (values or {}).items() if k in _RESOLUTION_KEYS and v is not None}
-
-
-def _printer_mismatch(settings: dict, profile, printer_info: dict | None) -> list[tuple[str, str]]:
-    """A G-code sliced for another printer model or nozzle than this printer's is held.
-
-    Returns (kind, sentence) pairs, kind "printer_model" or "nozzle". The printer's own answer
-    (PrinterInfo from M862.3 / M862.1) is preferred to the profile. Prusa's input-shaper
-    variants run each other's G-code (MK4 / MK4IS), so a trailing "IS" is ignored.
-    """
-    from gatekeeper.gcode.checks import same_nozzle, same_printer_model
-
-    problems = []
-    info = printer_info or {}
-    sliced_for = settings.get("printer_model")
-    expected_model = info.get("printer_model") or getattr(profile, "printer_model", None)
-    if sliced_for and expected_model and not same_printer_model(sliced_for, expected_model):
-        origin = "the printer reports" if info.get("printer_model") else f"profile {profile.name} is"
-        problems.append(("printer_model",
-                         f"the G-code was sliced for printer model {sliced_for}, {origin} {expected_model}"))
-    nozzle = settings.get("nozzle_diameter_mm")
-    expected_nozzle = info.get("nozzle_diameter_mm") or getattr(profile, "nozzle_diameter_mm", None)
-    if nozzle and expected_nozzle and not same_nozzle(nozzle, expected_nozzle):  # the tolerance check_gcode uses
-        origin = "the printer reports" if info.get("nozzle_diameter_mm") else f"profile {profile.name} has"
-        problems.append(("nozzle", f"the G-code was sliced for a {float(nozzle):g} mm nozzle, {origin} "
-                                   f"{float(expected_nozzle):g} mm"))
-    return problems
-
-
-def _check_gcode(gcode: Path, profile, request: JudgeRequest) -> list:
-    """The G-code safety checks as RuleResults."""
-    from gatekeeper.gcode.checks import check_gcode
-
-    info = None
-    if request.printer_info:
-        from gatekeeper.printer.query import PrinterInfo
-
-        info = PrinterInfo.model_validate(request.printer_info)
-    return list(check_gcode(gcode, profile=profile, printer_info=info, allow=tuple(request.gcode_allow)))
-
-
-def _gcode_only_error(gcode: Path):
-    from gatekeeper.errors import GcodeError
-
-    return GcodeError("a G-code-only job: toolpath analysis (gatekeeper.gcode.analysis) is not available in this "
-                      "build, so it cannot be judged; drop its model beside it under the same stem", str(gcode))
-
-
-def _analyze(path: Path, resolution, request: JudgeRequest):
-    from gatekeeper.analysis import analyze_file
-
-    return analyze_file(path, resolution=resolution, units=request.units, up=request.up,
-                        scale_to_height_mm=request.scale_to_height_mm, homology=request.homology, persistence=request.persistence, supports=request.supports,
-                        workers=request.workers)
-
-
-def _verdict(outcome, model_path: Path, request: JudgeRequest):
-    """Rule files (configured + `<stem>.rules.toml` beside the model, tighten-only) on top of the size checks."""
-    import numpy as np
-
-    from gatekeeper.analysis import default_verdict, extent_problems
-
-    report = outcome.report
-    if report.layers == 0 and report.verdict.decision == "hold":
-        return report.verdict  # held before the analysis (size, flat): the rules have nothing to measure
-    configured = [Path(p) for p in request.rules]
-    if not configured and default_rules_path() is not None:
-        configured = [default_rules_path()]
-    from gatekeeper.rules import evaluate, rules_for_model
-
-    if not configured:
-        return default_verdict(report, supports=request.supports)
-    verdict = evaluate(report, rules_for_model(model_path, configured), supports=request.supports)
-    size = extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution)
-    if size:
-        verdict = verdict.model_copy(update={"decision": "hold", "reasons": size + verdict.reasons})
-    return verdict
+    return JudgeResult(request.job_id, verdict.decision, reasons=list(verdict.reasons), warnings=warnings,
+                       reports=reports, resolution=report.resolution.model_dump(), summary=summary)
 
 
 def _write_reports(outcome, request: JudgeRequest, warnings: list[str]) -> dict[str, str]:
@@ -347,7 +207,7 @@ def _write_message(fd: int, message) -> None:
 
 
 _WARM_MODULES = (
-    "gatekeeper.analysis", "gatekeeper.models.load", "gatekeeper.models.densify", "gatekeeper.models.containment",
+    "gatekeeper.judge", "gatekeeper.analysis", "gatekeeper.models.load", "gatekeeper.models.densify", "gatekeeper.models.containment",
     "gatekeeper.topology.pipeline", "gatekeeper.reference", "gatekeeper.profile", "gatekeeper.rules",
     "gatekeeper.gcode.parse", "gatekeeper.gcode.analysis", "gatekeeper.report.json", "gatekeeper.report.html",
     "gatekeeper.report.png",

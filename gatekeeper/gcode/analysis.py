@@ -1,4 +1,4 @@
-"""G-code job -> the same AnalysisOutcome as a model: the topology of what will really be printed.
+"""G-code job -> the same AnalysisOutcome as a model (no verdict): the topology of what will be printed.
 
 The toolpaths are the most faithful answer to the paper's question (what is the printed
 object's topology?): the slicer has already decided every line of material. The extruding
@@ -11,7 +11,9 @@ travel inside a loop is a gap, not the loop's end), filled by even-odd so holes 
 Inside air is the infill's air and any space the walls enclose; the print leaks where
 inside air touches outside air, i.e. where a wall is open, and the leak is reported at that
 layer and xy. A G-code without perimeter markers has no inside: the bare point-cloud
-criterion of ../shared/TOPOLOGY.md applies (enclosed air => watertight).
+criterion of docs/topology.md applies (enclosed air => watertight).
+
+May import: results, errors, models.model, gcode, topology (never analysis, profile, rules, judge).
 """
 
 from __future__ import annotations
@@ -27,105 +29,20 @@ from gatekeeper import __version__
 from gatekeeper.errors import ResolutionError
 from gatekeeper.results import (
     SCHEMA_ANALYSIS,
+    AnalysisOutcome,
     AnalysisReport,
     GraphSummary,
     IslandInfo,
     ModelInfo,
     ReferenceCheck,
     Resolution,
-    RuleResult,
     Timings,
-    Verdict,
 )
 
-__all__ = ["analyze_gcode", "gcode_resolution", "resolution_inputs", "compare_with_model", "CrossCheck",
-           "SUPPORT_REACH_LAYERS"]
+__all__ = ["analyze_gcode", "compare_with_model", "CrossCheck", "SUPPORT_REACH_LAYERS"]
 
 SUPPORT_REACH_LAYERS = 3  # support this many layers below an island (the contact gap) still holds it up
 MAX_PREVIEW_POINTS = 200_000  # toolpath points kept as the outcome's "model" vertices (for reports)
-
-
-def resolution_inputs(settings: dict) -> dict:
-    """The G-code's own figures as the ``gcode=`` argument of gatekeeper.profile.resolve_resolution.
-
-    Parameters
-    ----------
-    settings : dict
-        From `gatekeeper.gcode.parse.read_settings`.
-
-    Returns
-    -------
-    dict
-        layer_height_mm, xy_mm (the extrusion width, else the nozzle), nozzle_diameter_mm when
-        the file states them, and ``sources`` naming the lines they came from.
-
-    Examples
-    --------
-    >>> resolution_inputs({"layer_height_mm": 0.2, "settings_source": {"layer_height_mm": "; layer_height = 0.2"}})
-    {'layer_height_mm': 0.2, 'sources': {'layer_height_mm': '; layer_height = 0.2'}}
-    """
-    src = settings.get("settings_source", {})
-    out: dict = {}
-    sources: dict = {}
-    if settings.get("layer_height_mm"):
-        out["layer_height_mm"] = float(settings["layer_height_mm"])
-        sources["layer_height_mm"] = src.get("layer_height_mm", "layer height")
-    if settings.get("extrusion_width_mm"):
-        out["xy_mm"] = float(settings["extrusion_width_mm"])
-        sources["xy_mm"] = src.get("extrusion_width_mm", "extrusion width")
-    if settings.get("nozzle_diameter_mm"):
-        out["nozzle_diameter_mm"] = float(settings["nozzle_diameter_mm"])
-        sources["nozzle_diameter_mm"] = src.get("nozzle_diameter_mm", "nozzle diameter")
-    out["sources"] = sources
-    return out
-
-
-def gcode_resolution(settings: dict, base: Resolution) -> Resolution:
-    """`base` with the G-code's own layer height, xy and nozzle (the job knows what was sliced).
-
-    Parameters
-    ----------
-    settings : dict
-        From `gatekeeper.gcode.parse.read_settings`.
-    base : Resolution
-        What the CLI / printer / profile resolved to.
-
-    Returns
-    -------
-    Resolution
-        layer_height_mm from `; layer_height` (or Cura's `;Layer height:`), xy_mm from the
-        extrusion width (else the nozzle diameter), each with a source such as
-        "gcode (; layer_height = 0.2)"; the overlap is kept when it is still below the
-        layer height and came from the user, else min(0.5, layer height / 2).
-    """
-    from gatekeeper.profile import default_overlap_mm
-
-    src_of = settings.get("settings_source", {})
-    data = base.model_dump()
-    sources = dict(base.sources)
-    if settings.get("layer_height_mm"):
-        data["layer_height_mm"] = float(settings["layer_height_mm"])
-        sources["layer_height_mm"] = f"gcode ({src_of.get('layer_height_mm', 'layer height')})"
-    width = settings.get("extrusion_width_mm")
-    nozzle = settings.get("nozzle_diameter_mm")
-    if width:
-        data["xy_mm"] = float(width)
-        sources["xy_mm"] = f"gcode ({src_of.get('extrusion_width_mm', 'extrusion width')})"
-    elif nozzle:
-        data["xy_mm"] = float(nozzle)
-        sources["xy_mm"] = f"gcode ({src_of.get('nozzle_diameter_mm', 'nozzle diameter')} nozzle diameter)"
-    if nozzle and "nozzle_diameter_mm" in Resolution.model_fields:
-        data["nozzle_diameter_mm"] = float(nozzle)
-        sources["nozzle_diameter_mm"] = f"gcode ({src_of.get('nozzle_diameter_mm', 'nozzle diameter')})"
-    lh = data["layer_height_mm"]
-    user_overlap = sources.get("overlap_mm", "default") not in ("default",) and not str(sources.get("overlap_mm", "")).startswith("profile")
-    if not (user_overlap and 0 < data["overlap_mm"] < lh):
-        data["overlap_mm"] = default_overlap_mm(lh)
-        sources["overlap_mm"] = "default"
-    data["sources"] = sources
-    parts = sorted({v.split(" (")[0] for k, v in sources.items() if k in ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm")})
-    data["source"] = ", ".join(f"{k.removesuffix('_mm')} {sources[k]}" for k in ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm") if k in sources) if len(parts) > 1 else (parts[0] if parts else base.source)
-    return Resolution.model_validate(data)
 
 
 def analyze_gcode(
@@ -134,58 +51,43 @@ def analyze_gcode(
     resolution: Resolution,
     homology: str = "euler",
     persistence: bool = False,
-    supports: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
-    profile=None,
-    printer_info=None,
-    allow: tuple[str, ...] | list[str] = (),
-    purge_allowance_mm: float | None = None,
-    checks: bool | None = None,
+    settings: dict | None = None,
+    checker=None,
     model_report: AnalysisReport | None = None,
     workers: int | None = None,
-):
-    """Analyse the toolpaths of a G-code job (.gcode/.gco/.g/.bgcode) and judge them.
+) -> AnalysisOutcome:
+    """Analyse the toolpaths of a G-code job (.gcode/.gco/.g/.bgcode); the judge decides the verdict.
 
     Parameters
     ----------
     path : str or Path
     resolution : Resolution
-        The resolved CLI/printer/profile resolution; the G-code's own layer height and
-        extrusion width override it (see `gcode_resolution`).
+        Used as given: gatekeeper.profile.resolve_resolution has already put the G-code's own
+        layer height and extrusion width first.
     homology, persistence, progress, workers
         As in gatekeeper.analysis.analyze_model (the toolpaths, built once, are shared with
         the processes by fork).
-    supports : bool or None
-        True: every island is a warning (the user says it is supported). False or None
-        (default; the CLI passes False when --supports is not given): decided from the
-        toolpaths: an island is a warning when the job's support material lies below it
-        within SUPPORT_REACH_LAYERS layers, else a reason to hold.
-    profile : PrinterProfile or None
-        The printer, for the safety checks (gatekeeper.gcode.checks).
-    printer_info, allow, purge_allowance_mm
-        Passed to the checks.
-    checks : bool or None
-        Run the safety checks in the same pass and join them to the verdict. None (default):
-        when `profile` is given. True without a profile: against the profile named by
-        `resolution.profile`, else only the printer-independent checks (refused commands,
-        completeness). The daemon runs `check_gcode` itself with its config's allow list, so
-        it leaves this off.
+    settings : dict or None
+        `gatekeeper.gcode.parse.read_settings(path)`, when the caller has read it already.
+    checker : GcodeChecker or None
+        Safety checks fed by the same parse pass; their RuleResults land in `outcome.checks`.
     model_report : AnalysisReport or None
         The analysis of the job's model, when it has one: the report's `reference` then
         holds the model/toolpath cross-check (see `compare_with_model`).
 
     Returns
     -------
-    gatekeeper.analysis.AnalysisOutcome
-        report.model.format is "gcode" (or "bgcode"); `source` is the ToolpathSource;
-        `model` a LoadedModel of toolpath sample points (a preview, no faces).
+    AnalysisOutcome
+        report.model.format is "gcode" (or "bgcode"), ``report.verdict`` None; each island is
+        marked `supported` when the job's support material lies below it (within
+        SUPPORT_REACH_LAYERS layers); `source` is the ToolpathSource; `model` a LoadedModel of
+        toolpath sample points (a preview, no faces).
 
     Raises
     ------
     GcodeError
         Unreadable or undecodable file, or no extrusion at all.
-    ResolutionError
-        Inconsistent layer height / overlap.
 
     Notes
     -----
@@ -193,7 +95,6 @@ def analyze_gcode(
     checks), then the topology pipeline layer by layer: O(file + points + cells) time,
     memory of one chunk and a few layers.
     """
-    from gatekeeper.analysis import AnalysisOutcome, default_verdict
     from gatekeeper.gcode.parse import GcodeParser, read_settings
     from gatekeeper.gcode.source import ToolpathSource
     from gatekeeper.models.model import LoadedModel
@@ -203,24 +104,14 @@ def analyze_gcode(
     path = Path(path)
     if homology not in ("euler", "ripser"):
         raise ResolutionError(f"homology must be 'euler' or 'ripser', not {homology!r}", path)
-    settings = read_settings(path)
-    res = gcode_resolution(settings, resolution)
+    settings = read_settings(path) if settings is None else settings
+    res = resolution
     parser = GcodeParser(path)
-    checker = None
-    if checks or (checks is None and profile is not None):
-        if profile is None and resolution.profile:
-            from gatekeeper.profile import load_profile
-
-            profile = load_profile(resolution.profile)
-        from gatekeeper.gcode.checks import GcodeChecker
-
-        checker = GcodeChecker(path, profile=profile, printer_info=printer_info, allow=allow,
-                               settings=settings, purge_allowance_mm=purge_allowance_mm)
     source = ToolpathSource.from_gcode(
         path, xy_mm=res.xy_mm, layer_height_mm=res.layer_height_mm,
         extrusion_width_mm=settings.get("extrusion_width_mm") or settings.get("nozzle_diameter_mm"),
         on_block=checker.feed if checker is not None else None, parser=parser)
-    check_results: list[RuleResult] = checker.finish(parser) if checker is not None else []
+    check_results = checker.finish(parser) if checker is not None else []
     t_load = time.perf_counter() - t_start
 
     grid = LayerGrid.covering(source.bounds_mm, res.xy_mm, res.layer_height_mm, res.overlap_mm)
@@ -251,7 +142,7 @@ def analyze_gcode(
     report = AnalysisReport(
         schema=SCHEMA_ANALYSIS, gatekeeper_version=__version__, model=info, resolution=res,
         layers=grid.n_layers, homology=homology, filled=filled, solid=solid, empty=empty,
-        reference=reference, verdict=Verdict(decision="release"),
+        reference=reference,
         timings_s=Timings(load=t_load, analysis=t_analysis, total=time.perf_counter() - t_start),
     )
     if model_report is not None:
@@ -261,8 +152,7 @@ def analyze_gcode(
             status="compared", genus=model_report.reference.genus,
             volume_mm3=model_report.reference.volume_mm3, agrees=cross.agrees,
             explanation="; ".join(cross.sentences) if cross.sentences else None)})
-    report = report.model_copy(update={"verdict": _verdict(report, supports, check_results, default_verdict)})
-    return AnalysisOutcome(report=report, topology=topology, model=model, source=source)
+    return AnalysisOutcome(report=report, topology=topology, model=model, source=source, checks=check_results)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -317,36 +207,6 @@ def _mark_supported(view: GraphSummary, source, grid) -> GraphSummary:
             data["supported"] = supported
         marked.append((IslandInfo.model_validate(data), supported))
     return view.model_copy(update={"island_nodes": [m for m, _ in marked]})
-
-
-def _island_supported(isl: IslandInfo) -> bool:
-    return bool(getattr(isl, "supported", False))
-
-
-def _verdict(report: AnalysisReport, supports: bool | None, checks: list[RuleResult], default_verdict) -> Verdict:
-    """default_verdict on the part's islands that no support reaches, plus the safety checks."""
-    view = report.solid if report.solid is not None else report.filled
-    reached = [i for i in view.island_nodes if _island_supported(i)]
-    if not supports and reached:
-        # judge as if the supported islands were not there, then say they are held up by support
-        keep = [i for i in view.island_nodes if not _island_supported(i)]
-        trimmed = view.model_copy(update={"island_nodes": keep, "islands": max(0, view.islands - len(reached))})
-        key = "solid" if report.solid is not None else "filled"
-        verdict = default_verdict(report.model_copy(update={key: trimmed}), supports=False)
-        verdict.warnings.extend(
-            f"a part starts in mid-air at layer {i.layer} (z {i.z_mm:.1f} mm) near x {i.x_mm:.1f}, y {i.y_mm:.1f}, "
-            "held up by the job's support material" for i in reached)
-    else:
-        verdict = default_verdict(report, supports=bool(supports))
-    reasons, warnings = list(verdict.reasons), list(verdict.warnings)
-    for r in checks:
-        if not r.passed:
-            (reasons if r.severity == "hold" else warnings).append(r.sentence)
-    if report.reference.applicable and report.reference.agrees is False and report.reference.explanation:
-        if report.reference.explanation not in warnings:
-            warnings.append(report.reference.explanation)
-    return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,
-                   rules=list(verdict.rules) + list(checks), rule_files=list(verdict.rule_files))
 
 
 def _notes(settings: dict, source, parser) -> list[str]:

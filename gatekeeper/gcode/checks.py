@@ -74,8 +74,8 @@ class GcodeChecker:
         (no printer known): only the printer-independent checks run (refused commands,
         completeness), plus the build volume when `printer_info` reports one.
     printer_info : PrinterInfo or None
-        What the printer reported (build volume, nozzle); the smaller build volume wins and
-        the printer's own nozzle beats the profile's.
+        What the printer reported (build volume, nozzle, printer model); the smaller build
+        volume wins, and the printer's own nozzle and model beat the profile's.
     allow : iterable of str
         Refused commands that the configuration allows anyway ("M500", ...).
     settings : dict or None
@@ -182,7 +182,8 @@ class GcodeChecker:
         return out
 
     def _model_result(self, commands) -> RuleResult:
-        want = (self.profile.printer_model or "").strip().strip('"').upper()
+        reported = getattr(self.printer_info, "printer_model", None) if self.printer_info is not None else None
+        want = (reported or self.profile.printer_model or "").strip().strip('"').upper()
         said, origin = None, None
         for c in commands:
             if c.code == "M862.3":
@@ -199,7 +200,8 @@ class GcodeChecker:
         ok = same_printer_model(said, want)
         return RuleResult(name="gcode.printer_model", severity="hold", measured=said, expected=want, passed=ok,
                           sentence=(f"sliced for {said}, the printer is {want}" if ok else
-                                    f"sliced for a {said} ({origin}), but the printer is a {want}"))
+                                    f"sliced for a {said} ({origin}), but the printer "
+                                    f"{'reports' if reported else 'is'} a {want}"))
 
     def _nozzle_result(self, commands) -> RuleResult:
         have = getattr(self.printer_info, "nozzle_diameter_mm", None) if self.printer_info is not None else None

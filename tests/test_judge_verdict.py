@@ -1,13 +1,16 @@
-"""default_verdict and extent_problems on hand-made reports: what holds, what warns, in which words."""
+"""The judge's verdict (rules/default.toml, the extent and the checks) on hand-made reports: what holds,
+what warns, in which words."""
 
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gatekeeper.analysis import MIN_EXTENT_MM, default_verdict, extent_problems
+from gatekeeper.analysis import MIN_EXTENT_MM, extent_problems
+from gatekeeper.judge import JudgeOptions, decide
 from gatekeeper.results import (
     AnalysisReport,
     EmptySpace,
@@ -17,9 +20,14 @@ from gatekeeper.results import (
     ModelInfo,
     ReferenceCheck,
     Resolution,
+    RuleResult,
     Timings,
-    Verdict,
 )
+
+
+def default_verdict(report, *, supports=False, checks=()):
+    """The verdict of the default policy (rules/default.toml) with nothing configured."""
+    return decide(report, list(checks), JudgeOptions(supports=supports), Path(report.model.path))
 
 
 def _report(*, watertight=True, leaks=(), islands=(), bodies=1, size=(20.0, 20.0, 10.0), build_volume=None,
@@ -38,7 +46,6 @@ def _report(*, watertight=True, leaks=(), islands=(), bodies=1, size=(20.0, 20.0
         empty=EmptySpace(regions=2, enclosed_regions=0, watertight=watertight, leaks=list(leaks),
                          inside_method="mesh"),
         reference=ReferenceCheck(manifold=manifold, status="NoError", agrees=agrees, explanation=explanation),
-        verdict=Verdict(decision="release"),
         timings_s=Timings(),
     )
 
@@ -46,6 +53,8 @@ def _report(*, watertight=True, leaks=(), islands=(), bodies=1, size=(20.0, 20.0
 def test_sealed_part_without_islands_is_released_with_nothing_to_say():
     verdict = default_verdict(_report())
     assert verdict.decision == "release" and verdict.reasons == [] and verdict.warnings == []
+    assert [r.name for r in verdict.rules] == ["watertight", "no islands", "no sealed cavities"]
+    assert all(r.passed for r in verdict.rules) and verdict.rule_files[0].endswith("default.toml")
 
 
 def test_leak_is_held_with_its_layer_height_and_position_in_words():
@@ -54,7 +63,7 @@ def test_leak_is_held_with_its_layer_height_and_position_in_words():
     verdict = default_verdict(_report(watertight=False, leaks=leaks))
     assert verdict.decision == "hold"
     (reason,) = verdict.reasons
-    assert reason.startswith("air inside reaches the outside at layer 3 (z 0.6 mm) near x 12.4, y 8.0")
+    assert reason.startswith("watertight: air inside reaches the outside at layer 3 (z 0.6 mm) near x 12.4, y 8.0")
     assert "3 places in layers 3-5" in reason
 
 
@@ -68,7 +77,7 @@ def test_islands_hold_unless_printed_with_supports():
     island = IslandInfo(layer=8, component=0, z_mm=8.0, x_mm=10.0, y_mm=10.0)
     held = default_verdict(_report(islands=[island]))
     assert held.decision == "hold"
-    assert held.reasons == ["a part starts in mid-air at layer 8 (z 8.0 mm) near x 10.0, y 10.0 "
+    assert held.reasons == ["no islands: a part starts in mid-air at layer 8 (z 8.0 mm) near x 10.0, y 10.0 "
                             "with nothing below it to stand on"]
     supported = default_verdict(_report(islands=[island]), supports=True)
     assert supported.decision == "release" and supported.reasons == []
@@ -77,8 +86,31 @@ def test_islands_hold_unless_printed_with_supports():
 
 def test_many_islands_are_summarised_after_three():
     islands = [IslandInfo(layer=k, component=0, z_mm=float(k), x_mm=1.0, y_mm=1.0) for k in range(2, 9)]
-    reasons = default_verdict(_report(islands=islands)).reasons
-    assert len(reasons) == 4 and reasons[-1] == "4 more parts start in mid-air"
+    (reason,) = default_verdict(_report(islands=islands)).reasons
+    clauses = reason.split("; ")
+    assert len(clauses) == 4 and clauses[-1] == "4 more parts start in mid-air"
+
+
+def test_supported_islands_of_a_gcode_job_only_warn():
+    islands = [IslandInfo(layer=8, component=0, z_mm=8.0, x_mm=10.0, y_mm=10.0, supported=True)]
+    verdict = default_verdict(_report(islands=islands))
+    assert verdict.decision == "release"
+    assert verdict.warnings == ["no islands: a part starts in mid-air at layer 8 (z 8.0 mm) near x 10.0, y 10.0, "
+                                "held up by the job's support material"]
+
+
+def test_failed_checks_hold_or_warn_after_the_rules():
+    leak = Leak(layer=3, z_mm=0.6, x_mm=1.0, y_mm=1.0)
+    checks = [RuleResult(name="gcode.complete", severity="hold", measured="no end sequence", expected="complete",
+                         passed=False, sentence="the file is truncated"),
+              RuleResult(name="gcode.x", severity="warn", measured=1, expected="0", passed=False, sentence="odd"),
+              RuleResult(name="gcode.nozzle", severity="hold", measured=0.4, expected="0.4", passed=True,
+                         sentence="as fitted")]
+    verdict = default_verdict(_report(watertight=False, leaks=[leak]), checks=checks)
+    assert verdict.decision == "hold"
+    assert verdict.reasons[0].startswith("watertight: ") and verdict.reasons[1:] == ["the file is truncated"]
+    assert verdict.warnings == ["odd"]
+    assert [r.name for r in verdict.rules][-3:] == ["gcode.complete", "gcode.x", "gcode.nozzle"]
 
 
 def test_several_bodies_on_the_bed_are_fine():
@@ -99,7 +131,7 @@ def test_a_model_under_a_millimetre_is_held_as_a_unit_mistake(size):
     assert len(problems) == 1
     assert f"under {MIN_EXTENT_MM:g} mm" in problems[0] and "--units m" in problems[0]
     verdict = default_verdict(_report(size=size, layers=0))
-    assert verdict.decision == "hold" and verdict.reasons == problems
+    assert verdict.decision == "hold" and verdict.reasons == problems and verdict.rules == []
 
 
 def test_build_volume_bounds_the_model_and_allows_a_quarter_turn():
@@ -119,6 +151,7 @@ def test_verdict_reasons_are_single_sentences_without_internal_names():
     island = IslandInfo(layer=4, component=1, z_mm=0.8, x_mm=3.0, y_mm=3.0)
     verdict = default_verdict(_report(watertight=False, leaks=leaks, islands=[island], build_volume=[10, 10, 10]))
     assert len(verdict.reasons) == 3  # too big, leak, island
+    assert verdict.reasons[0].startswith("the model is 20.0 x 20.0 x 10.0 mm, larger than the build volume")
     for reason in verdict.reasons:
         assert "\n" not in reason
         assert not re.search(r"inside_mask|watertight=|LayerGrid|None", reason)
@@ -130,4 +163,4 @@ def test_the_docstring_examples_run():
     import gatekeeper.analysis
 
     failures, tried = doctest.testmod(gatekeeper.analysis, raise_on_error=False)
-    assert tried >= 4 and failures == 0
+    assert tried >= 3 and failures == 0
