@@ -174,9 +174,9 @@ def decide(report: AnalysisReport, checks: list[RuleResult], options: JudgeOptio
     from gatekeeper.rules import evaluate, rules_for_model
 
     rule_set = rules_for_model(job_path, list(options.rules) or [default_rules_path()])
-    if unfit:  # nothing was measured: the rules have nothing to judge
-        return Verdict(decision="hold", reasons=list(unfit), rule_files=list(rule_set.files))
-    size = extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution)
+    size = list(unfit) or extent_problems(np.asarray(report.model.bounds_mm, dtype=float), report.resolution)
+    if size and (unfit or report.layers == 0):  # nothing was measured: the rules have nothing to judge
+        return Verdict(decision="hold", reasons=size, rule_files=list(rule_set.files))
     verdict = evaluate(report, rule_set, supports=options.supports)
     reasons, warnings = size + verdict.reasons, list(verdict.warnings)
     for check in checks:

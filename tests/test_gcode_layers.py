@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gatekeeper.gcode import synth
-from gatekeeper.gcode.analysis import analyze_gcode
+from gatekeeper.judge import JudgeOptions, judge_job
 from gatekeeper.gcode.layers import LAYER_MEET_TOL_MM, from_markers, from_moves
 from gatekeeper.profile import resolve_resolution
 
@@ -101,14 +101,14 @@ def _layers_file(zs, heights, tmp_path, name="layers.gcode"):
 
 def test_a_first_layer_thicker_than_the_rest_is_no_island(tmp_path, base):
     zs = [0.35 + 0.2 * k for k in range(20)]
-    rep = analyze_gcode(_layers_file(zs, [0.35] + [0.2] * 19, tmp_path), resolution=base).report
+    rep = judge_job(None, _layers_file(zs, [0.35] + [0.2] * 19, tmp_path), JudgeOptions()).report
     assert rep.layers == 20 and rep.solid.islands == 0 and rep.verdict.decision == "release", rep.verdict.reasons
 
 
 def test_missing_layers_leave_the_layers_above_in_mid_air(tmp_path, base):
     zs = [0.2 * (k + 1) for k in range(20)]
     keep = [k for k in range(20) if not 8 <= k <= 11]
-    rep = analyze_gcode(_layers_file([zs[k] for k in keep], [0.2] * len(keep), tmp_path), resolution=base).report
+    rep = judge_job(None, _layers_file([zs[k] for k in keep], [0.2] * len(keep), tmp_path), JudgeOptions()).report
     assert rep.verdict.decision == "hold"
     assert [i.layer for i in rep.solid.island_nodes] == [9]  # the layer above the gap (levels: 8 is the gap)
 
@@ -132,7 +132,7 @@ def test_spiral_vase_z_rises_within_a_layer(tmp_path, base):
     lines += ["M84", "; layer_height = 0.2", "; nozzle_diameter = 0.4", "; perimeters extrusion width = 0.45mm"]
     path = tmp_path / "vase.gcode"
     path.write_text("\n".join(lines) + "\n")
-    rep = analyze_gcode(path, resolution=base).report
+    rep = judge_job(None, path, JudgeOptions()).report
     assert rep.layers == 15 and rep.solid.bodies == 1 and rep.solid.islands == 0
     assert rep.verdict.decision == "release", rep.verdict.reasons
 
@@ -145,7 +145,7 @@ def test_prusaslicer_defaults_first_layer_035_is_released(tmp_path, corpus_dir, 
                     str(corpus_dir / "prusa__20mmbox-CRLF.stl"), "--output", str(gcode)],
                    check=True, capture_output=True, timeout=120)
     assert ";Z:0.35" in gcode.read_text()  # PrusaSlicer's default first layer
-    rep = analyze_gcode(gcode, resolution=base).report
+    rep = judge_job(None, gcode, JudgeOptions()).report
     assert rep.solid.islands == 0 and rep.empty.watertight is True
     assert rep.verdict.decision == "release", rep.verdict.reasons
     assert rep.layers == 99  # 0.35 mm, then 98 layers of 0.2 mm up to 19.95 mm
@@ -157,5 +157,5 @@ def test_synthetic_cura_job_with_a_raised_first_layer(tmp_path, base):
     # lift every layer by 0.1 mm: a 0.3 mm first layer, as CuraEngine's own definitions have it
     lifted = tmp_path / "lifted.gcode"
     lifted.write_text(__import__("re").sub(r"Z([\d.]+)", lambda m: f"Z{float(m.group(1)) + 0.1:.3f}", text))
-    rep = analyze_gcode(lifted, resolution=base).report
+    rep = judge_job(None, lifted, JudgeOptions()).report
     assert rep.solid.islands == 0 and rep.verdict.decision == "release", rep.verdict.reasons

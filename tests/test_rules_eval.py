@@ -66,7 +66,7 @@ def test_default_rules_release_a_sealed_part_and_hold_a_leak():
     assert evaluate(make_report(), default).decision == "release"
     held = evaluate(make_report(watertight=False, leaks=5), default)
     assert held.decision == "hold"
-    assert "layer 2 (z 0.40 mm)" in held.reasons[0] and "2 more" in held.reasons[0]
+    assert "layer 2 (z 0.4 mm)" in held.reasons[0] and "the wall is open at 5 places" in held.reasons[0]
     assert held.rule_files == [str(ROOT / "rules" / "default.toml")]
 
 
@@ -85,7 +85,7 @@ def test_undetermined_watertightness_is_a_warning_by_default():
     default = load_rule_set([ROOT / "rules" / "default.toml"])
     verdict = evaluate(make_report(watertight=None), default)
     assert verdict.decision == "release"
-    assert verdict.warnings and "undetermined" in verdict.warnings[0]
+    assert verdict.warnings and "could not be decided" in verdict.warnings[0]
 
 
 def test_undetermined_policy_hold(tmp_path):
