@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gatekeeper.daemon.job_bytes import copy_in, hash_file
 from gatekeeper.daemon.job_settings import JobSettings
+from gatekeeper.daemon.journal_schema import open_journal
 from gatekeeper.errors import GatekeeperError
 
 __all__ = [
@@ -168,41 +169,6 @@ class JobRecord(_Model):
         return next((f for f in self.files if f.role == role), None)
 
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    name TEXT NOT NULL,
-    state TEXT NOT NULL,
-    created_at REAL NOT NULL,
-    updated_at REAL NOT NULL,
-    folder TEXT,
-    data TEXT NOT NULL              -- the rest of JobRecord, as JSON
-);
-CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
-CREATE TABLE IF NOT EXISTS transitions (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    job_id INTEGER NOT NULL,
-    at REAL NOT NULL,
-    from_state TEXT,
-    to_state TEXT NOT NULL,
-    reason TEXT NOT NULL,
-    actor TEXT NOT NULL
-);
-CREATE INDEX IF NOT EXISTS transitions_job ON transitions(job_id);
-CREATE TABLE IF NOT EXISTS intents (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    job_id INTEGER NOT NULL,
-    from_state TEXT,
-    to_state TEXT NOT NULL,
-    reason TEXT NOT NULL,
-    actor TEXT NOT NULL,
-    moves TEXT NOT NULL,            -- JSON [[src, dst], ...] relative to the root
-    fields TEXT NOT NULL,           -- JSON of the JobRecord fields to set
-    at REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-"""
-
 # A job's state for scheduling: the state it is moving to while a journaled change waits for its move.
 _EFFECTIVE_STATE = ("COALESCE((SELECT to_state FROM intents WHERE intents.job_id = jobs.id ORDER BY intents.id DESC "
                     "LIMIT 1), state)")
@@ -288,7 +254,7 @@ class Queue:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.execute("PRAGMA busy_timeout=30000")
-        self._db.executescript(_SCHEMA)
+        open_journal(self._db, self.root / JOURNAL_NAME)  # creates or migrates it (daemon/journal_schema.py)
 
     # -- folders -------------------------------------------------------------------------
 
