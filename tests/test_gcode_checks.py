@@ -20,7 +20,7 @@ from gatekeeper.profile import PrinterProfile, resolve_resolution
 MK4 = PrinterProfile(name="test-mk4", display_name="Test MK4", technology="fdm", firmware="prusa",
                      layer_height_mm=0.2, xy_mm=0.4, nozzle_diameter_mm=0.4, build_volume_mm=[250, 210, 220],
                      max_hotend_c=290, max_bed_c=120, printer_model="MK4")
-LINE_CHECKS = {"gcode.framing", "gcode.line_length", "gcode.placeholders"}  # printer-independent, like the next two
+LINE_CHECKS = {"gcode.framing", "gcode.line_length", "gcode.placeholders", "gcode.hidden_moves"}  # printer-independent, like the next two
 
 
 def _job(tmp_path, name, **kw):

@@ -46,6 +46,7 @@ def test_read_word_is_marlins_integer_reading_of_the_code(text, code, args):
     ("G1 X1 PRUSA FR", "PRUSA"),  # Prusa looks for "PRUSA" anywhere, before any G
     ("save_config", "SAVE_CONFIG"),  # Klipper upper-cases its extended commands
     ("M117 a:M500", "M500"),  # Prusa printing from its SD card ends a line at ':' (and '#')
+    ("M104 S0 G1 X900", "G1"),  # Prusa before 3.9: the first G anywhere
 ])
 def test_other_firmware_readings_of_a_line(text, expected):
     assert expected in {w.code for w in other_readings(text, read_word(text))}
@@ -201,3 +202,19 @@ def test_a_klipper_stream_takes_the_long_lines_its_analysis_allowed(tmp_path):
         assert result.lines_acked == result.total and POLYGON in printer.executed
     finally:
         forget_printer(name)
+
+
+@pytest.mark.parametrize("inserted, said", [
+    ("M104 S0 G1 X900", "Prusa firmware before 3.9 runs G1 X900 from it"),
+    ("X300 Y10", "starts with X300: Marlin built with GCODE_MOTION_MODES"),
+])
+def test_a_move_hidden_in_another_command_is_held(tmp_path, inserted, said):
+    path, line = _job(tmp_path, "hidden", inserted)
+    failed = _failed(path)
+    assert set(failed) == {"gcode.hidden_moves"}, hold_reasons(failed.values())
+    assert failed["gcode.hidden_moves"].sentence.startswith(f"line {line}") and said in failed["gcode.hidden_moves"].sentence
+
+
+def test_a_g_in_a_name_is_no_hidden_move(tmp_path):
+    path, _ = _job(tmp_path, "named", 'M486 AGear')
+    assert _failed(path) == {}

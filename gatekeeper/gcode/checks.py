@@ -16,6 +16,7 @@ MoveBlock), or run alone with `check_gcode`.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -50,6 +51,8 @@ Z_FLOOR_MM = -0.05  # below the bed: a crash, whatever the allowance; a hair of 
 # them with two decimals. Within 0.011 mm is the same nozzle, whatever rounding each side did.
 SAME_NOZZLE_MM = 0.011
 _END_CODES = {"M84", "M18", "M0", "M1", "M2"}  # motors off / program end
+_MOVE_CODES = {"G0", "G1", "G2", "G3"}
+_AXIS_WORD = re.compile(r"[XYZE]\d+(?:\.\d+)?")  # a line that starts with an axis: a motion-mode move
 
 
 def hold_reasons(results: Iterable[RuleResult]) -> list[str]:
@@ -132,8 +135,8 @@ class GcodeChecker:
             printer.append(self._volume_result())
         if self.profile is not None:
             printer += [*self._temperature_results(commands), self._model_result(commands), self._nozzle_result(commands)]
-        return printer + [self._forbidden_result(commands), self._complete_result(parser, commands),
-                          *self._line_results(parser.line_scan)]
+        return printer + [self._forbidden_result(commands), self._hidden_moves_result(commands),
+                          self._complete_result(parser, commands), *self._line_results(parser.line_scan)]
 
     # -- the checks -------------------------------------------------------------------------------
 
@@ -240,6 +243,31 @@ class GcodeChecker:
             sentence += f" ({len(found)} such commands: {', '.join(codes)})"
         return RuleResult(name="gcode.forbidden_commands", severity="hold", measured=", ".join(codes),
                           expected=expected, passed=False, sentence=sentence)
+
+    def _hidden_moves_result(self, commands) -> RuleResult:
+        """Moves a firmware may make that the volume check cannot place.
+
+        The parser turns G0-G3 lines into moves, never Commands: a Command coded G0-G3 is another
+        firmware's reading of a line that is not a move (Prusa before 3.9 runs the first G
+        anywhere: ``M104 S0 G1 X900``), and one coded by an axis (``X300``) a line that Marlin built
+        with GCODE_MOTION_MODES runs as the last G0-G3 (gcode/words.py).
+        """
+        expected = "every move is a G0-G3 line"
+        found = [c for c in commands if c.code in _MOVE_CODES or _AXIS_WORD.fullmatch(c.code)]
+        if not found:
+            return RuleResult(name="gcode.hidden_moves", severity="hold", measured=0, expected=expected, passed=True,
+                              sentence="no move hidden in another command")
+        first = found[0]
+        if first.code in _MOVE_CODES:
+            sentence = (f"line {first.line}: Prusa firmware before 3.9 runs {first.code} {first.args} from it, a move "
+                        "the checks cannot place; refused")
+        else:
+            sentence = (f"line {first.line} starts with {first.code}: Marlin built with GCODE_MOTION_MODES moves "
+                        "there, where the checks cannot place it; refused")
+        if len(found) > 1:
+            sentence += f" ({len(found)} such lines)"
+        return RuleResult(name="gcode.hidden_moves", severity="hold", measured=len(found), expected=expected,
+                          passed=False, sentence=sentence)
 
     def _line_results(self, scan) -> list[RuleResult]:
         """Framing, length and placeholders: lines the printer would not read as they were judged.

@@ -114,13 +114,14 @@ def other_readings(command: str, primary: Word | None) -> list[Word]:
     """The commands other firmware builds may run for this line, beyond `primary` (`read_word`).
 
     Marlin built with PAREN_COMMENTS (``(x)M500``) or reading ``\\`` escapes (``M\\500``), Prusa's
-    anywhere-in-the-line search (``PRUSA FR``, ``T0 M500`` before 3.9), what follows a ``#`` or
+    anywhere-in-the-line search (``PRUSA FR``, ``T0 M500`` and ``M104 S0 G1 X900`` before 3.9), what follows a ``#`` or
     ``:`` when Prusa prints the file from its SD card (``M117 a:M500``) and Klipper's extended
     commands; ``SET_HEATER_TEMPERATURE`` reads as the M104 / M140 it amounts to. Only readings
     that differ from `primary` are returned; [] for a plain G or M line (the usual case: one
     regex search).
     """
-    if primary is not None and primary.code[0] in "GM" and not _NEEDS_OTHERS.search(command):
+    plain = primary is not None and (primary.code[0] == "G" or (primary.code[0] == "M" and "G" not in command))
+    if plain and not _NEEDS_OTHERS.search(command):
         return []
     found: list[Word] = []
     for text in {command.replace("\\", ""), _PAREN.sub("", command), _PAREN.sub("", command.replace("\\", ""))}:
@@ -140,8 +141,10 @@ def _prusa_reading(command: str) -> list[Word]:
         return []  # shown on the LCD whatever else the line holds
     if "PRUSA" in command:
         return [Word("PRUSA", command.split("PRUSA", 1)[1].split("*", 1)[0].strip())]
-    if "G" in command:
-        return []  # a G-code (the first G anywhere); no G-code is refused
+    g_at = command.find("G")
+    if g_at >= 0:  # the first G anywhere is the command (strtod: spaces, then the number)
+        found = _PRUSA_M.match(command, g_at + 1)
+        return [Word(f"G{int(found.group(1))}", command[found.end():].split("*", 1)[0].strip())] if found else []
     m_at = command.find("M")
     found = _PRUSA_M.match(command, m_at + 1) if m_at >= 0 else None
     if not found:
