@@ -25,6 +25,12 @@ __all__ = ["load_model", "weld_vertices", "MAX_MODEL_BYTES", "UNITS_MM", "FORMAT
 # size (text -> float64 arrays -> welded copies), so 512 MiB keeps a job well under a few GiB.
 MAX_MODEL_BYTES = int(float(os.environ.get("GATEKEEPER_MAX_MODEL_MB", "512")) * 2**20)
 
+# Inflating stops at this many times the compressed size. Honest model files compress far
+# less: the corpus' most compressible file, an ASCII STL, gzips 18.8 times (docs/security.md);
+# zeros, a bomb's usual payload, gzip about 1000 times.
+GZIP_HONEST_RATIO = 100
+_INFLATE_CHUNK = 16 << 20  # bytes inflated per step, so a bomb is stopped within 16 MiB of the bound
+
 UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
 FORMAT_SUFFIXES = {
     ".stl": "stl", ".ply": "ply", ".obj": "obj", ".off": "off", ".3mf": "3mf",
@@ -114,22 +120,47 @@ def _read(path: Path, limit: int) -> tuple[bytes, bool]:
         if path.suffix.lower() == ".gz":
             raise ModelError("named .gz but not gzip-compressed")
         return data, False
-    out = []
+    return _gunzip(data, limit), True
+
+
+def _gunzip(data: bytes, limit: int) -> bytes:
+    """Inflate every gzip member of `data`, 16 MiB at a time, stopping at the bound (docs/security.md).
+
+    The bound is the smaller of `limit` and GZIP_HONEST_RATIO times the compressed size (at
+    least 1 MiB): honest model files compress far less than a gzip bomb does, so a bomb is
+    refused when it has inflated to that, never to the memory limit.
+    """
+    compressed = len(data)
+    bound = min(limit, max(GZIP_HONEST_RATIO * compressed, 1 << 20))
+    out: list[bytes] = []
     total = 0
     while data.startswith(b"\x1f\x8b"):  # gzip may hold several members back to back
         inflater = zlib.decompressobj(16 + zlib.MAX_WBITS)
-        try:
-            chunk = inflater.decompress(data, limit - total + 1)  # bounded: a gzip bomb stops here
-        except zlib.error as exc:
-            raise ModelError(f"corrupt gzip data: {exc}") from None
-        total += len(chunk)
-        out.append(chunk)
-        if total > limit:
-            raise ModelError(f"decompresses to more than the {limit / 2**20:.0f} MiB model size limit")
+        pending = data
+        while not inflater.eof:
+            try:
+                chunk = inflater.decompress(pending, min(_INFLATE_CHUNK, bound - total + 1))
+            except zlib.error as exc:
+                raise ModelError(f"corrupt gzip data: {exc}") from None
+            total += len(chunk)
+            out.append(chunk)
+            if total > bound:
+                raise ModelError(_bomb_message(total, compressed, bound, limit))
+            pending = inflater.unconsumed_tail
+            if not chunk and not pending:
+                break  # all input read, nothing more comes out: truncated
         if not inflater.eof:
             raise ModelError("truncated gzip data")
         data = inflater.unused_data
-    return b"".join(out), True
+    return b"".join(out)
+
+
+def _bomb_message(total: int, compressed: int, bound: int, limit: int) -> str:
+    if bound < limit:
+        return (f"decompresses to more than {GZIP_HONEST_RATIO} times its {compressed / 2**20:.2f} MiB "
+                f"(stopped at {total / 2**20:.0f} MiB): a gzip bomb, not a model (honest model files compress "
+                f"at most about 20 times)")
+    return f"decompresses to more than the {limit / 2**20:.0f} MiB model size limit"
 
 
 def _kind(path: Path, data: bytes) -> str:
