@@ -90,6 +90,8 @@ def test_every_spelling_the_firmware_runs_is_held(tmp_path, spelling, rule, said
     ("G1 X1\x0cY2", "0x0c"),
     ("G1 X5\x08\x08\x08M500", "0x08"),  # Marlin's backspace erases: the printer would run M500
     ("M117 caf\xe9", "not ASCII"),
+    ("M117 M110 N100", "M110"),  # Marlin would take N100 as its last line number: the stream breaks
+    ("M110 N0", "M110"),
 ])
 def test_a_line_that_breaks_the_framing_is_held_with_its_line_number(tmp_path, inserted, why):
     path, line = _job(tmp_path, "framing", inserted)

@@ -8,6 +8,7 @@ are looked at one by one, with the rules of gcode/words.py. The findings feed th
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,6 +76,9 @@ class LineScan:
             cr = np.flatnonzero(a == 13)
             inner = cr[a[np.minimum(cr + 1, len(a) - 1)] != 10]
             flagged.update(np.unique(np.searchsorted(starts, inner, side="right") - 1).tolist())
+        if b"M110" in code:  # Marlin resets its line numbers at an M110 anywhere in a line
+            at = np.fromiter((m.start() for m in re.finditer(b"M110", code)), np.int64)
+            flagged.update(np.unique(np.searchsorted(starts, at, side="right") - 1).tolist())
         for i in sorted(flagged):
             why = framing_problem(_line(code, starts[i], ends[i]))
             if why is not None:

@@ -181,7 +181,9 @@ def framing_problem(command: str) -> str | None:
     checksum mark: Prusa takes the first one, the link refuses it), a CR before more text (it
     ends the line in every firmware, and Marlin's emergency parser acts on what follows), a NUL
     (ends a C string), a backspace (Marlin erases the byte before it), any other control byte,
-    or a byte that is not ASCII.
+    or a byte that is not ASCII; or ``M110`` anywhere in the line (Marlin's get_serial_commands
+    looks for it anywhere and takes the line's number from the ``N`` after it: the stream's
+    numbering would break mid-job).
 
     >>> framing_problem("M117 a*b")
     "a '*' (the checksum mark) inside the command"
@@ -196,6 +198,8 @@ def framing_problem(command: str) -> str | None:
             return f"a control byte 0x{o:02x} inside the command"
         if o > 127:
             return "a byte that is not ASCII inside the command"
+    if "M110" in command:
+        return "M110, which resets the firmware's line numbers (Marlin finds it anywhere in a line)"
     return None
 
 
