@@ -1,10 +1,12 @@
 """Benchmark of the G-code path: lines parsed and analysed per second, against reading the file.
 
-    python benchmarks/bench_gcode.py [--size-mb 20] [--repeat 3] [--gcode PATH] [--keep]
+    python benchmarks/bench_gcode.py [--size-mb 20] [--repeat 3] [--gcode PATH ...] [--keep]
+                                     [--before REF] [--octoprint PYTHON]
 
 Generates a typical sliced G-code of about --size-mb MB (gatekeeper.gcode.synth: a ring with
 two perimeters, 15 % style infill, solid top/bottom, PrusaSlicer markers and config block),
-or takes --gcode, and prints, best of --repeat, in one run on this machine:
+or takes --gcode (repeatable; the first is the one the rows below time), and prints, best
+of --repeat, in one run on this machine:
 
 - read: the file read in 4 MB chunks and thrown away (the I/O floor);
 - line loop: a plain Python `for line in f` loop that does nothing with the lines (the
@@ -26,18 +28,39 @@ or takes --gcode, and prints, best of --repeat, in one run on this machine:
 
 Each row gives seconds, MB/s, lines/s and the ratio to the line loop measured in the same run;
 the line loop and the two parse rows are timed in turn within each repeat (fair under load).
+
+Then, for every file, whole processes timed in turn within each repeat (wall and CPU seconds,
+peak RSS of the process), with the issue-13 targets:
+
+- gatekeeper: ``python -m gatekeeper analyze -q FILE`` of this checkout;
+- before: the same command run from ``git archive REF`` of this repository (--before, default
+  ccead3a, the main the issue measured): this checkout may take at most 1.3x its time;
+- OctoPrint: OctoPrint's own analysis as OctoPrint runs it for an upload
+  (``python -m octoprint analysis gcode --throttle=0 FILE``: octoprint.util.gcodeInterpreter,
+  dimensions and filament only), with the python of a venv holding OctoPrint (--octoprint,
+  else $GATEKEEPER_BENCH_OCTOPRINT, else .cache/venv-octoprint/bin/python; OctoPrint's pins
+  clash with ours, so never this venv): gatekeeper must be at least 1.5x faster;
+- peak memory under 1 GiB for a file of 50 MB or more.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["main", "make_gcode", "line_loop", "naive_parse"]
+__all__ = ["main", "make_gcode", "line_loop", "naive_parse", "whole_process"]
+
+ROOT = Path(__file__).resolve().parents[1]
+BEFORE_REF = "ccead3a"  # main when issue 13 measured 3.6 s (gatekeeper) against 7.4 s (OctoPrint)
+TARGET_VS_BEFORE = 1.3  # at most this many times the before time
+TARGET_VS_OCTOPRINT = 1.5  # at least this many times faster than OctoPrint's analysis
+PEAK_LIMIT_BYTES = 1 << 30  # for a file of PEAK_FILE_BYTES or more
+PEAK_FILE_BYTES = 50_000_000
 
 
 def make_gcode(path: Path, size_mb: float) -> Path:
@@ -104,12 +127,92 @@ def _best(fn, repeat: int):
     return best, result
 
 
+def run_measured(cmd: list[str], cwd: Path | None = None) -> tuple[float, float, int, str]:
+    """Run `cmd` to its end: (wall s, CPU s user+sys, peak RSS bytes, last output line).
+
+    GNU time starts the command: a child forked from this (large) process would report this
+    process's RSS as its own peak (Linux keeps the high-water mark across exec).
+    """
+    with tempfile.NamedTemporaryFile(prefix="bench-time-", suffix=".txt") as stats:
+        t = time.perf_counter()
+        done = subprocess.run(["/usr/bin/time", "-f", "%U %S %M", "-o", stats.name, *cmd], cwd=cwd,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        wall = time.perf_counter() - t
+        user, system, peak_kib = Path(stats.name).read_text().split()[-3:]
+    lines = done.stdout.decode(errors="replace").strip().splitlines()
+    return wall, float(user) + float(system), int(peak_kib) * 1024, lines[-1] if lines else ""
+
+
+def octoprint_python(given: str | None) -> Path | None:
+    """The python of OctoPrint's own venv (--octoprint, $GATEKEEPER_BENCH_OCTOPRINT, .cache/venv-octoprint)."""
+    for candidate in (given, os.environ.get("GATEKEEPER_BENCH_OCTOPRINT"), ROOT / ".cache/venv-octoprint/bin/python"):
+        if candidate and Path(candidate).is_file():
+            return Path(candidate)
+    return None
+
+
+def before_checkout(ref: str, into: Path) -> Path | None:
+    """`ref` of this repository unpacked into `into` (git archive), or None when git cannot."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref], capture_output=True)
+    if archive.returncode != 0:
+        print(f"(no before row: git archive {ref} failed: {archive.stderr.decode().strip()})")
+        return None
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into
+
+
+def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint: Path | None, ref: str) -> None:
+    """Time gatekeeper, gatekeeper at `ref` and OctoPrint's analysis as whole processes on each file."""
+    analyze = [sys.executable, "-m", "gatekeeper", "analyze", "-q"]
+    runners = [("gatekeeper", analyze, ROOT)]
+    if before is not None:
+        runners.append((f"before ({ref})", analyze, before))
+    if octoprint is not None:
+        runners.append(("OctoPrint", [str(octoprint), "-m", "octoprint", "analysis", "gcode", "--throttle=0"], None))
+    for name, cmd, cwd in runners:
+        probe = "octoprint" if name == "OctoPrint" else "gatekeeper"
+        where = subprocess.run([cmd[0], "-c", f"import {probe}; print({probe}.__version__, {probe}.__file__)"],
+                               cwd=cwd, capture_output=True, text=True).stdout.strip()
+        print(f"{name}: {where}")
+    for path in paths:
+        best: dict[str, list] = {name: [float("inf"), float("inf"), 0, ""] for name, _, _ in runners}
+        for _ in range(repeat):  # in turn within each repeat: a burst of load hits every runner alike
+            for name, cmd, cwd in runners:
+                wall, cpu_s, peak, last = run_measured(cmd + [str(Path(path).resolve())], cwd)
+                row = best[name]
+                row[0], row[1], row[2], row[3] = min(row[0], wall), min(row[1], cpu_s), max(row[2], peak), last
+        size = os.path.getsize(path)
+        print(f"\n{Path(path).name} ({size / 1e6:.1f} MB), whole process, best of {repeat}:")
+        print(f"{'':22s} {'wall s':>8s} {'CPU s':>8s} {'peak MiB':>9s}  last line")
+        for name, (wall, cpu_s, peak, last) in best.items():
+            print(f"{name:22s} {wall:8.2f} {cpu_s:8.2f} {peak / 2**20:9.0f}  {last[:70]}")
+        now = best["gatekeeper"]
+        for name, limit, label in ((f"before ({ref})", TARGET_VS_BEFORE, "of the before time"),
+                                   ("OctoPrint", TARGET_VS_OCTOPRINT, "times faster than OctoPrint")):
+            if name not in best:
+                continue
+            other = best[name]
+            # the target is judged on wall time (what a user waits); CPU time is shown because other
+            # users' load barely moves it
+            slow, fast = (other, now) if name == "OctoPrint" else (now, other)
+            wall_r, cpu_r = slow[0] / fast[0], slow[1] / fast[1]
+            ok = wall_r >= limit if name == "OctoPrint" else wall_r <= limit
+            print(f"  {wall_r:.2f}x wall, {cpu_r:.2f}x CPU {label} (target {limit}x): {'met' if ok else 'NOT met'}")
+        if size >= PEAK_FILE_BYTES:
+            print(f"  peak {now[2] / 2**20:.0f} MiB for {size / 1e6:.0f} MB (target under 1024 MiB): "
+                  f"{'met' if now[2] < PEAK_LIMIT_BYTES else 'NOT met'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size-mb", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--gcode", type=Path, default=None, help="benchmark this file instead of a generated one")
+    ap.add_argument("--gcode", type=Path, action="append", default=None,
+                    help="benchmark this file instead of a generated one (repeatable)")
     ap.add_argument("--keep", action="store_true", help="keep the generated file")
+    ap.add_argument("--before", default=BEFORE_REF, help="git ref timed as the before (default %(default)s; '' for none)")
+    ap.add_argument("--octoprint", default=None, help="python of a venv with OctoPrint installed")
+    ap.add_argument("--no-whole", action="store_true", help="skip the whole-process comparison")
     args = ap.parse_args(argv)
 
     from gatekeeper.gcode.parse import GcodeParser, read_settings
@@ -123,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         path = make_gcode(Path(tmp.name) / "typical.gcode", args.size_mb)
         print(f"generated {path.name}: {os.path.getsize(path) / 1e6:.1f} MB in {time.perf_counter() - t:.1f} s")
     else:
-        path = args.gcode
+        path = args.gcode[0]
     size_mb = os.path.getsize(path) / 1e6
     read_only(path)  # warm the page cache: every row reads from memory, like the baseline
     lines = line_loop(path)
@@ -205,6 +308,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"moves parsed: {extra['gatekeeper parse']:,}; analysis: {rep.layers} layers, "
           f"{rep.model.points:,} toolpath points, watertight {rep.empty.watertight}, verdict {rep.verdict.decision}")
     print(f"analysis split: load+parse {rep.timings_s.load:.2f} s, topology {rep.timings_s.analysis:.2f} s")
+    if not args.no_whole:
+        octoprint = octoprint_python(args.octoprint)
+        if octoprint is None:
+            print("(OctoPrint not found: no OctoPrint row; pass --octoprint or set GATEKEEPER_BENCH_OCTOPRINT)")
+        with tempfile.TemporaryDirectory(prefix="gatekeeper-bench-before-") as src:
+            before = before_checkout(args.before, Path(src)) if args.before else None
+            whole_process(args.gcode or [path], args.repeat, before, octoprint, args.before)
     if args.keep and tmp is not None:
         kept = Path.cwd() / "typical.gcode"
         kept.write_bytes(path.read_bytes())

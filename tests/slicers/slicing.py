@@ -286,7 +286,7 @@ class Verdict:
 def analyze(path: Path, *, profile: str | None = None, supports: bool = False,
             resolution: tuple[float, float] | None = None) -> Verdict:
     """``gatekeeper analyze -q`` on `path` (G-code or mesh): its decision and verdict line."""
-    cmd = [sys.executable, "-m", "gatekeeper", "analyze", "-q", str(path)]
+    cmd = [sys.executable, "-P", "-m", "gatekeeper", "analyze", "-q", str(path)]  # -P: the venv's gatekeeper, not the cwd's
     if profile:
         cmd += ["--profile", profile]
     if supports:
@@ -318,8 +318,9 @@ def _cmd_cura_settings(matrix: Matrix, write: bool) -> int:
     return 1 if stale else 0
 
 
-def _cmd_matrix(matrix: Matrix, configs: list[str], models: list[str], run_analysis: bool) -> int:
-    counts = {"release": 0, "warn": 0, "hold": 0, "error": 0, "unexpected": 0}
+def _cmd_matrix(matrix: Matrix, configs: list[str], models: list[str], run_analysis: bool,
+                findings: Path | None) -> int:
+    results = []  # (model, config, G-code path, Verdict)
     for model, config in matrix.pairs():
         if (configs and config.name not in configs) or (models and model.name not in models):
             continue
@@ -329,20 +330,43 @@ def _cmd_matrix(matrix: Matrix, configs: list[str], models: list[str], run_analy
         try:
             path = slice_model(model, config)
         except RuntimeError as exc:
+            results.append((model, config, None, Verdict("error", str(exc))))
             print(f"FAILED {model.name}/{config.name}: {exc}", flush=True)
-            counts["error"] += 1
             continue
         if not run_analysis:
             print(f"{model.name}/{config.name}: {path}", flush=True)
             continue
         verdict = analyze(path, profile=config.profile, supports=config.supports)
-        counts[verdict.decision] += 1
+        results.append((model, config, path, verdict))
         ok = verdict.decision == model.expect
-        counts["unexpected"] += not ok
         print(f"{'ok  ' if ok else 'FAIL'} {model.name}/{config.name} ({path.name}): {verdict.line}", flush=True)
+    wrong = [r for r in results if r[3].decision != r[0].expect]
     if run_analysis:
-        print("counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    return 1 if counts["unexpected"] or counts["error"] else 0
+        counts = {d: sum(r[3].decision == d for r in results) for d in ("release", "warn", "hold", "error")}
+        print(f"counts: {len(results)} pairs: " + ", ".join(f"{k} {v}" for k, v in counts.items())
+              + f"; not as expected {len(wrong)}")
+    if findings is not None:
+        findings.write_text(_findings_markdown(results, wrong), encoding="utf-8")
+    return 1 if wrong else 0
+
+
+def _findings_markdown(results: list, wrong: list) -> str:
+    """The pairs whose verdict is not the model's expected one, by configuration, with the reasons."""
+    lines = [f"{len(results)} pairs judged; {len(wrong)} not as expected "
+             f"({sum(r[3].decision != 'release' and r[0].expect == 'release' for r in results)} false holds "
+             f"of {sum(r[0].expect == 'release' for r in results)} sound pairs)", ""]
+    by_config: dict[str, list] = {}
+    for model, config, path, verdict in results:
+        entry = by_config.setdefault(config.name, [0, 0])
+        entry[0] += 1
+        entry[1] += verdict.decision == model.expect
+    lines += ["| configuration | pairs | as expected |", "|---|---|---|"]
+    lines += [f"| {name} | {n} | {ok} |" for name, (n, ok) in by_config.items()] + [""]
+    for model, config, path, verdict in wrong:
+        reason = verdict.line.split(" - ", 1)[-1] if verdict.decision != "error" else verdict.line
+        lines.append(f"- **{model.name} / {config.name}** (expected {model.expect}, got {verdict.decision}): "
+                     f"`{path}`: {reason}")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -356,6 +380,7 @@ def main(argv: list[str] | None = None) -> int:
     every.add_argument("--config", action="append", default=[])
     every.add_argument("--model", action="append", default=[])
     every.add_argument("--analyze", action="store_true", help="run gatekeeper analyze on each G-code")
+    every.add_argument("--findings", type=Path, default=None, help="write the unexpected verdicts as markdown")
     cura = sub.add_parser("cura-settings", help="check (or --write) tests/slicers/cura/*.json")
     cura.add_argument("--write", action="store_true")
     args = ap.parse_args(argv)
@@ -369,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "cura-settings":
         return _cmd_cura_settings(matrix, args.write)
-    return _cmd_matrix(matrix, args.config, args.model, args.analyze)
+    return _cmd_matrix(matrix, args.config, args.model, args.analyze or args.findings is not None, args.findings)
 
 
 if __name__ == "__main__":
