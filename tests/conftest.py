@@ -27,6 +27,7 @@ def pytest_collection_modifyitems(config, items):
                 if "corpus_dir" in getattr(item, "fixturenames", ()) and item.get_closest_marker("corpus") is None]
     if unmarked:
         raise pytest.UsageError("tests that read the corpus must be marked @pytest.mark.corpus: " + ", ".join(unmarked))
+    _deselect_slicer_matrix(config, items)
 
 
 @pytest.fixture(scope="session")
@@ -71,7 +72,8 @@ def pytest_addoption(parser):
                      help="also run the whole real-slicer matrix (tests/slicers, marked slicer_matrix; slow)")
 
 
-def pytest_collection_modifyitems(config, items):
+
+def _deselect_slicer_matrix(config, items) -> None:
     """Without --slicer-matrix the matrix's cases are deselected (CI runs the fixed subset)."""
     if config.getoption("--slicer-matrix"):
         return

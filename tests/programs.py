@@ -18,7 +18,11 @@ def require_program(*names: str, package: str) -> str:
         found = shutil.which(name)
         if found:
             return found
-    reason = f"{' / '.join(names)} is not installed (apt-get install {package}; .ci/run installs it)"
+    unavailable(f"{' / '.join(names)} is not installed (apt-get install {package}; .ci/run installs it)")
+
+
+def unavailable(reason: str) -> None:
+    """Skip with `reason`; fail under CI=true, where .ci/run provides every outside program and file."""
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         pytest.fail(reason)
     pytest.skip(reason)

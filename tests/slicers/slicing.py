@@ -7,9 +7,10 @@
 
 Sliced files are cached outside the repository's tracked files: ``$GATEKEEPER_SLICER_CACHE``,
 else ``.cache/slicers`` in the clone, keyed by model + fit + configuration + slicer version.
-Where things are found: the model corpus as the tests find it (tests/conftest.py), the Cura
-resources in ``$GATEKEEPER_CURA_RESOURCES``, ``.cache/cura/usr/share/cura/resources`` (where
-.ci/run unpacks Debian's ``cura``) or ``/usr/share/cura/resources``; PrusaSlicer's vendor
+Where things are found: the model corpus as the tests find it (tests/conftest.py), Cura's
+resources beside ``$GATEKEEPER_CURA_DEFS`` (its definitions folder), in
+``.cache/cura/usr/share/cura/resources`` (where .ci/run unpacks Debian's ``cura``) or in
+``/usr/share/cura/resources``; PrusaSlicer's vendor
 bundles in ``$GATEKEEPER_PRUSA_PROFILES`` or ``/usr/share/PrusaSlicer/profiles``.
 """
 
@@ -126,7 +127,8 @@ def slicer_version(slicer: str) -> str:
 
 def cura_resources() -> Path | None:
     """Debian cura's ``share/cura/resources`` (definitions, extruders, variants, quality), or None."""
-    for candidate in (os.environ.get("GATEKEEPER_CURA_RESOURCES"), ROOT / ".cache/cura/usr/share/cura/resources",
+    defs = os.environ.get("GATEKEEPER_CURA_DEFS")  # .../resources/definitions, as .ci/run exports it
+    for candidate in (defs and Path(defs).parent, ROOT / ".cache/cura/usr/share/cura/resources",
                       "/usr/share/cura/resources"):
         if candidate and (Path(candidate) / "definitions" / "fdmprinter.def.json").is_file():
             return Path(candidate)
@@ -142,7 +144,7 @@ def missing(config: Config) -> str | None:
     if slicer_path(config.slicer) is None:
         return f"{EXECUTABLES[config.slicer]} is not installed (Debian package {config.slicer})"
     if config.slicer == "cura-engine" and cura_resources() is None:
-        return "Cura's definitions are not unpacked (apt-get download cura && dpkg -x cura_*.deb .cache/cura)"
+        return "Cura's definitions are not unpacked (.ci/run: apt-get download cura && dpkg -x cura_*.deb .cache/cura)"
     if "bundle" in config.spec and not (prusa_profiles() / f"{config.spec['bundle']}.ini").is_file():
         return f"PrusaSlicer's {config.spec['bundle']} bundle is not in {prusa_profiles()}"
     return None

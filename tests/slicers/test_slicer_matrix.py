@@ -12,6 +12,7 @@ from __future__ import annotations
 import pytest
 
 import slicing
+from programs import unavailable
 
 MATRIX = slicing.load_matrix()
 MESH_RESOLUTION = (0.2, 0.4)  # layer height, xy (mm): the slicing settings the models are checked at
@@ -53,7 +54,7 @@ def test_fitted_mesh_has_the_expected_verdict(model, source):
 def test_sliced_gcode_has_the_models_verdict(model, config, source):
     reason = slicing.missing(config)
     if reason:
-        pytest.skip(reason)
+        unavailable(reason)
     path = slicing.slice_model(model, config)
     verdict = slicing.analyze(path, profile=config.profile, supports=config.supports)
     assert verdict.decision == model.expect, (
@@ -63,3 +64,11 @@ def test_sliced_gcode_has_the_models_verdict(model, config, source):
 def test_every_ci_pair_is_in_the_matrix():
     pairs = {(m.name, c.name) for m, c in MATRIX.pairs()}
     assert MATRIX.ci and set(MATRIX.ci) <= pairs
+
+
+@pytest.mark.corpus
+def test_every_corpus_model_the_manifest_calls_sound_is_in_the_matrix_or_excluded_with_a_reason(corpus_manifest):
+    sound = {row["file"] for row in corpus_manifest if row["suggested_verdict"] == "release"}
+    listed = {m.source.partition(":")[2] for m in MATRIX.models.values() if m.source.startswith("corpus:")}
+    assert sound == listed | set(MATRIX.excluded), sorted(sound ^ (listed | set(MATRIX.excluded)))
+    assert all(reason.strip() for reason in MATRIX.excluded.values())

@@ -7,6 +7,7 @@ import json
 import pytest
 
 import slicing
+from programs import unavailable
 from cura_settings import CuraStack, expand_gcode_tokens, setting_values
 from prusa_presets import flatten, preset_ini, read_bundle
 
@@ -66,7 +67,7 @@ def _cura_configs():
 @pytest.mark.parametrize("config", _cura_configs(), ids=lambda c: c.name)
 def test_committed_cura_settings_are_what_the_installed_definitions_give(config):
     if slicing.cura_resources() is None:
-        pytest.skip("Cura's definitions are not unpacked (apt-get download cura && dpkg -x cura_*.deb .cache/cura)")
+        unavailable("Cura's definitions are not unpacked (.ci/run: apt-get download cura && dpkg -x cura_*.deb .cache/cura)")
     committed = json.loads(slicing.cura_settings_file(config).read_text())
     evaluated = setting_values(slicing.cura_stack(config))
     changed = sorted(k for k in evaluated.keys() | committed.keys() if evaluated.get(k) != committed.get(k))
@@ -102,7 +103,7 @@ def test_prusa_preset_inherits_later_parents_win_and_own_keys_win_over_all(tmp_p
 def test_the_installed_mk3s_preset_flattens_to_the_mk3s():
     bundle = slicing.prusa_profiles() / "PrusaResearch.ini"
     if not bundle.is_file():
-        pytest.skip(f"PrusaSlicer's bundle is not installed ({bundle}; Debian package prusa-slicer)")
+        unavailable(f"PrusaSlicer's bundle is not installed ({bundle}; Debian package prusa-slicer)")
     sections = read_bundle(bundle)
     printer = flatten(sections, "printer", "Original Prusa i3 MK3S & MK3S+")
     assert printer["printer_model"] == "MK3S" and printer["bed_shape"] == "0x0,250x0,250x210,0x210"
