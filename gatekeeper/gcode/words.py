@@ -67,7 +67,7 @@ _MARLIN_WORD = re.compile(r"[ \t]*(?:[Nn][ \t]*[-+]?\d+[ \t]*)?([A-Za-z])[ \t]*(
 _PAREN = re.compile(r"\([^)]*(?:\)|$)")
 _NEEDS_OTHERS = re.compile(r"[(\\:#]|PRUSA")  # a G or M line reads alike everywhere unless it holds these
 _PRUSA_SD_BREAK = re.compile(r"[#:]")
-_PRUSA_M = re.compile(r"[ \t]*(\d+)")
+_NUMBER_AFTER = re.compile(r"[ \t]*(\d+)")
 _KLIPPER_ARGS = re.compile(r"([A-Z_]+|[A-Z*])")  # klippy/gcode.py args_r
 _KLIPPER_NAME = re.compile(r"[A-Z][A-Z0-9_]*")  # what register_command accepts
 _KLIPPER_PARAM = re.compile(r"([A-Za-z_]+)=(\S+)")
@@ -114,8 +114,8 @@ def other_readings(command: str, primary: Word | None) -> list[Word]:
     """The commands other firmware builds may run for this line, beyond `primary` (`read_word`).
 
     Marlin built with PAREN_COMMENTS (``(x)M500``) or reading ``\\`` escapes (``M\\500``), Prusa's
-    anywhere-in-the-line search (``PRUSA FR``, ``T0 M500`` and ``M104 S0 G1 X900`` before 3.9), what follows a ``#`` or
-    ``:`` when Prusa prints the file from its SD card (``M117 a:M500``) and Klipper's extended
+    anywhere-in-the-line search (``PRUSA FR``; ``T0 M500`` and ``M104 S0 G1 X900`` before 3.9),
+    what follows a ``#`` or ``:`` when Prusa prints from its SD card (``M117 a:M500``), Klipper's extended
     commands; ``SET_HEATER_TEMPERATURE`` reads as the M104 / M140 it amounts to. Only readings
     that differ from `primary` are returned; [] for a plain G or M line (the usual case: one
     regex search).
@@ -141,15 +141,13 @@ def _prusa_reading(command: str) -> list[Word]:
         return []  # shown on the LCD whatever else the line holds
     if "PRUSA" in command:
         return [Word("PRUSA", command.split("PRUSA", 1)[1].split("*", 1)[0].strip())]
-    g_at = command.find("G")
-    if g_at >= 0:  # the first G anywhere is the command (strtod: spaces, then the number)
-        found = _PRUSA_M.match(command, g_at + 1)
-        return [Word(f"G{int(found.group(1))}", command[found.end():].split("*", 1)[0].strip())] if found else []
-    m_at = command.find("M")
-    found = _PRUSA_M.match(command, m_at + 1) if m_at >= 0 else None
+    # the first G anywhere, else (before 3.9) the first M anywhere; strtod/strtol skip blanks
+    letter = "G" if "G" in command else "M"
+    at = command.find(letter)
+    found = _NUMBER_AFTER.match(command, at + 1) if at >= 0 else None
     if not found:
         return []
-    return [Word(f"M{int(found.group(1))}", command[found.end():].split("*", 1)[0].strip())]
+    return [Word(f"{letter}{int(found.group(1))}", command[found.end():].split("*", 1)[0].strip())]
 
 
 def klipper_command(command: str) -> str:
