@@ -159,3 +159,56 @@ def test_synthetic_cura_job_with_a_raised_first_layer(tmp_path, base):
     lifted.write_text(__import__("re").sub(r"Z([\d.]+)", lambda m: f"Z{float(m.group(1)) + 0.1:.3f}", text))
     rep = judge_job(None, lifted, JudgeOptions()).report
     assert rep.solid.islands == 0 and rep.verdict.decision == "release", rep.verdict.reasons
+
+
+def test_cura_skips_the_numbers_of_empty_layers_and_the_gap_stays():
+    # Cura writes no ;LAYER: for empty layers: 19 is followed by 40 over a floating block's air
+    z = [0.2 * (k + 1) for k in range(20)] + [8.2, 8.4]
+    number = list(range(20)) + [40, 41]
+    pl = from_markers(z, [NAN] * 22, number=number, nominal_mm=0.2)
+    assert pl.base_mm[20] == pytest.approx(8.0) and pl.base_mm[21] == pytest.approx(8.2)
+    assert pl.first_level[20] == 21  # level 20 is the air (4.0, 8.0]
+    # without numbers (Slic3r: no markers) a step of more than 1.5 layers is empty layers too
+    ids, pl = from_moves(np.array(z), nominal_mm=0.2)
+    assert pl.base_mm[20] == pytest.approx(8.0) and pl.base_mm[0] == 0.0
+
+
+def test_supercover_walls_are_not_crossed_by_diagonal_air():
+    """A diamond loop rasterised by its centreline alone parts the air into inside and outside."""
+    from scipy import ndimage
+
+    from gatekeeper.gcode.source import supercover_cells
+
+    pts = np.array([[5.0, 0.3], [9.7, 5.0], [5.0, 9.7], [0.3, 5.0], [5.0, 0.3]]) + 0.013
+    seg = np.column_stack([pts[:-1], pts[1:]])
+    image = np.zeros(12 * 12, bool)
+    image[supercover_cells(seg, np.zeros(2), 0.45, 12, 12)] = True
+    image = image.reshape(12, 12)
+    _, n_air = ndimage.label(~image, structure=np.ones((3, 3), bool))  # air 8-connected
+    assert n_air == 2
+
+
+def test_bead_widths_from_the_extruded_volume(tmp_path):
+    from gatekeeper.gcode.beads import DEFAULT_FILAMENT_MM, BeadWidths
+    from gatekeeper.gcode.parse import GcodeParser
+
+    path = tmp_path / "v.gcode"
+    path.write_text("M200 D1.75\nG1 X1 E1\n")
+    parser = GcodeParser(path)
+    list(parser.blocks())
+    assert BeadWidths.of(parser, {}, 0.4).mm3_per_e == 1.0  # M200 D>0: E is mm^3
+    assert BeadWidths.of(parser, {"flavor": "UltiGCode"}, 0.4).notes == ["E is volumetric (mm^3)"]
+    path.write_text("G1 X1 E1\n")
+    parser = GcodeParser(path)
+    list(parser.blocks())
+    three = BeadWidths.of(parser, {"raw": {"filament_diameter": "3"}}, 0.4)  # Slic3r's default
+    assert three.mm3_per_e == pytest.approx(math.pi * 2.25) and not three.notes
+    assumed = BeadWidths.of(parser, {}, 0.4)
+    assert assumed.mm3_per_e == pytest.approx(math.pi * DEFAULT_FILAMENT_MM ** 2 / 4)
+    assert "1.75 mm assumed" in assumed.notes[0]
+    # a 0.45 mm bead at 0.2 mm: E per mm = 0.45 * 0.2 / filament area
+    pl = from_markers([0.2], [0.2])
+    rows = np.zeros((2, 8))
+    rows[:, 5] = [np.nan, 0.5]  # the second has ;WIDTH:
+    rows[:, 7] = 0.45 * 0.2 / assumed.mm3_per_e
+    assert assumed.widths(rows, np.zeros(2, np.int64), pl).tolist() == pytest.approx([0.45, 0.5])

@@ -78,22 +78,19 @@ def _cluster(values: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     return v[new], out
 
 
-def _build(top: np.ndarray, height: np.ndarray, part: np.ndarray | None = None) -> PrintedLayers:
-    """PrintedLayers from tops and heights (NaN: the height reaches down to the nearest top below,
-    or the bed). `part` (L,) bool marks the layers holding part material: the others (support
-    only, or nothing) add boundaries only where no part layer spans them, so support layers
-    interleaved with the object's do not split its layers, and a removed layer stays a level."""
+def _build(top: np.ndarray, height: np.ndarray, part: np.ndarray | None = None, number: np.ndarray | None = None,
+           nominal: float | None = None) -> PrintedLayers:
+    """PrintedLayers from tops and heights (NaN: derived, see `_derived_bases`). `part` (L,) bool
+    marks the layers holding part material: the others (support only, or nothing) add
+    boundaries only where no part layer spans them, so support layers interleaved with the
+    object's do not split its layers, and a removed layer stays a level."""
     tol = LAYER_MEET_TOL_MM
     top = np.asarray(top, np.float64)
     height = np.asarray(height, np.float64)
     known = np.isfinite(top)
     part = known if part is None else (np.asarray(part, bool) & known)
     stated = known & np.isfinite(height) & (height > 0)
-    tops, _ = _cluster(top[known], tol) if known.any() else (np.zeros(0), None)
-    # the nearest top strictly below (more than tol), else the bed
-    below = np.searchsorted(tops, np.where(known, top, 0.0) - tol, side="left") - 1
-    derived = np.where(below >= 0, tops[np.maximum(below, 0)], 0.0)
-    base = np.where(stated, top - np.where(stated, height, 0.0), derived)
+    base = np.where(stated, top - np.where(stated, height, 0.0), _derived_bases(top, known, number, nominal))
     base = np.where(known, np.maximum(base, 0.0), np.nan)  # nothing is printed below the bed
     other = known & ~part
     values = np.concatenate([[0.0], top[part], base[part], top[other], base[other]])
@@ -110,6 +107,48 @@ def _build(top: np.ndarray, height: np.ndarray, part: np.ndarray | None = None) 
     return PrintedLayers(top, base, stated, bounds, first, end)
 
 
+# a derived height above this many nominal layer heights means the layers between were empty
+MAX_STEP_LAYERS = 1.5
+
+
+def _derived_bases(top: np.ndarray, known: np.ndarray, number: np.ndarray | None, nominal: float | None) -> np.ndarray:
+    """(L,) the base of each layer whose height the file does not state.
+
+    Cura numbers its layers (`;LAYER:n`) and skips the numbers of empty ones: layer n reaches
+    down to the top of the last layer numbered n - 1, and when there is none (the layers
+    between were empty), one nominal height. Without numbers, a layer reaches down to the
+    nearest top below it, at most MAX_STEP_LAYERS nominal heights (a longer step is empty
+    layers, e.g. Slic3r's z moves through the air under a floating part). A layer with no
+    layer below reaches the bed (a slicer puts every model on the bed).
+    """
+    tol = LAYER_MEET_TOL_MM
+    tops, _ = _cluster(top[known], tol) if known.any() else (np.zeros(0), None)
+    below = np.searchsorted(tops, np.where(known, top, 0.0) - tol, side="left") - 1
+    nearest = np.where(below >= 0, tops[np.maximum(below, 0)], 0.0)
+    lowest = below < 0
+    if nominal and nominal > 0:
+        step = np.where(lowest | (top - nearest <= MAX_STEP_LAYERS * nominal + tol), nearest, top - nominal)
+    else:
+        step = nearest
+    if number is None or not np.isfinite(number).any():
+        return step
+    out = step.copy()
+    last_z: dict[float, float] = {}  # layer number -> z of the last layer so numbered (file order)
+    lowest_number = np.nanmin(number)
+    for i in range(len(top)):
+        n = number[i]
+        if not (known[i] and np.isfinite(n)):
+            continue
+        if n - 1 in last_z:
+            out[i] = last_z[n - 1]
+        elif n > lowest_number and nominal and nominal > 0:
+            out[i] = top[i] - nominal  # the layers numbered below it were empty (not written)
+        else:
+            out[i] = 0.0 if lowest[i] else nearest[i]
+        last_z[n] = top[i]
+    return out
+
+
 def _strictly_inside(v: np.ndarray, base: np.ndarray, top: np.ndarray, tol: float) -> np.ndarray:
     """(k,) bool: v lies inside some span (base + tol, top - tol)."""
     if not len(base) or not len(v):
@@ -120,7 +159,7 @@ def _strictly_inside(v: np.ndarray, base: np.ndarray, top: np.ndarray, tol: floa
     return (i >= 0) & (reach[np.maximum(i, 0)] > v + tol)
 
 
-def from_markers(z_mm, height_mm, part=None) -> PrintedLayers:
+def from_markers(z_mm, height_mm, part=None, number=None, nominal_mm: float | None = None) -> PrintedLayers:
     """Printed layers of a file with layer markers.
 
     Parameters
@@ -131,6 +170,10 @@ def from_markers(z_mm, height_mm, part=None) -> PrintedLayers:
         Its height (NaN where the file states none, e.g. Cura).
     part : sequence of bool, length L, or None
         Which layers hold part material (None: all).
+    number : sequence of float, length L, or None
+        Cura's layer numbers (NaN where none), see `_derived_bases`.
+    nominal_mm : float or None
+        The job's layer height (its header or config), for the heights the file does not state.
 
     Examples
     --------
@@ -140,10 +183,11 @@ def from_markers(z_mm, height_mm, part=None) -> PrintedLayers:
     >>> from_markers([0.3, 0.5, 1.5], [float("nan")] * 3).base_mm.tolist()  # Cura: from the layer below
     [0.0, 0.3, 0.5]
     """
-    return _build(np.asarray(z_mm, np.float64), np.asarray(height_mm, np.float64), part)
+    num = None if number is None else np.asarray(number, np.float64)
+    return _build(np.asarray(z_mm, np.float64), np.asarray(height_mm, np.float64), part, num, nominal_mm)
 
 
-def from_moves(z_mm: np.ndarray) -> tuple[np.ndarray, PrintedLayers]:
+def from_moves(z_mm: np.ndarray, nominal_mm: float | None = None) -> tuple[np.ndarray, PrintedLayers]:
     """Printed layers of a file without layer markers: one per distinct extrusion z.
 
     Parameters
@@ -165,4 +209,4 @@ def from_moves(z_mm: np.ndarray) -> tuple[np.ndarray, PrintedLayers]:
     if not len(z):
         return np.zeros(0, np.int64), _build(np.zeros(0), np.zeros(0))
     tops, ids = _cluster(z, LAYER_MEET_TOL_MM)
-    return ids, _build(tops, np.full(len(tops), np.nan))
+    return ids, _build(tops, np.full(len(tops), np.nan), nominal=nominal_mm)

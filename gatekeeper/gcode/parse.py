@@ -159,6 +159,8 @@ class ParseSummary:
     layer_z_mm: list[float] = field(default_factory=list)
     # per marker layer: the first ;HEIGHT: after it (later ones are path heights, e.g. bridges), NaN if none
     layer_height_mm: list[float] = field(default_factory=list)
+    # per marker layer: Cura's n of ;LAYER:n (it skips the numbers of empty layers), NaN for ;LAYER_CHANGE
+    layer_number: list[float] = field(default_factory=list)
     ends_with_newline: bool = True
     last_line: str = ""  # the last non-empty line (truncation check)
     inches: bool = False  # G20 seen
@@ -526,6 +528,8 @@ class GcodeParser:
                 self.summary.layer_markers += 1
                 self.summary.layer_z_mm.append(math.nan)  # filled by ;Z: or the first extrusion
                 self.summary.layer_height_mm.append(math.nan)
+                number = _first_number(value.decode("ascii", "replace")) if key == b"LAYER:" else None
+                self.summary.layer_number.append(math.nan if number is None else number)
                 self._layer_z_pending = self._height_pending = True
             elif key == b"Z:":
                 self._marker_z(value)

@@ -31,9 +31,10 @@ from gatekeeper.errors import GcodeError
 from gatekeeper.gcode import layers as printed
 from gatekeeper.gcode.layers import LAYER_MEET_TOL_MM, PrintedLayers
 from gatekeeper.gcode.markerless import apart_on_the_bed
-from gatekeeper.gcode.parse import EXTRUDE_EPS, GcodeParser, MoveBlock, feature_class, perimeter_class
+from gatekeeper.gcode.beads import BeadWidths
+from gatekeeper.gcode.parse import EXTRUDE_EPS, GcodeParser, MoveBlock, feature_class, perimeter_class, read_settings
 
-__all__ = ["ToolpathSource", "ToolpathStats", "even_odd_mask", "boundary_loops"]
+__all__ = ["ToolpathSource", "ToolpathStats", "even_odd_mask", "boundary_loops", "supercover_cells"]
 
 _PART, _SUPPORT, _AUX = 0, 1, 2
 _CACHE_LAYERS = 4  # layer cell sets kept for contact points (the pipeline walks layers in order)
@@ -55,6 +56,7 @@ class ToolpathStats:
     print_layers: int = 0  # distinct extrusion z of the part (variable layer heights show here)
     min_layer_step_mm: float | None = None
     max_layer_step_mm: float | None = None
+    bead_notes: list[str] = field(default_factory=list)  # how bead widths were found (volumetric E, filament)
 
 
 class _Spool:
@@ -130,7 +132,7 @@ class ToolpathSource:
 
     @classmethod
     def from_gcode(cls, path: str | os.PathLike, *, xy_mm: float, layer_height_mm: float,
-                   extrusion_width_mm: float | None = None,
+                   extrusion_width_mm: float | None = None, settings: dict | None = None,
                    on_block: Callable[[GcodeParser, MoveBlock], None] | None = None,
                    parser: GcodeParser | None = None) -> "ToolpathSource":
         """One streaming pass over `path` -> ToolpathSource.
@@ -157,7 +159,8 @@ class ToolpathSource:
         """
         path = Path(path)
         parser = parser or GcodeParser(path)
-        part, support = _Spool(7), _Spool(7)
+        settings = settings if settings is not None else read_settings(path)
+        part, support = _Spool(8), _Spool(8)
         before_layers: list[np.ndarray] = []  # part-typed extrusion before the first layer marker
         default_width = extrusion_width_mm if extrusion_width_mm and extrusion_width_mm > 0 else xy_mm
         stats = ToolpathStats()
@@ -185,9 +188,10 @@ class ToolpathSource:
             ext = (block.extruded_mm > EXTRUDE_EPS) & moved
             stats.travel_moves += int((moved & ~ext).sum())
             bw = block.width_mm if block.width_mm is not None else np.full(len(block), np.nan, np.float32)
-            bw = np.where(np.isfinite(bw) & (bw > 0), bw, default_width)
+            bw = np.where(np.isfinite(bw) & (bw > 0), bw, np.nan)  # no ;WIDTH:: from the volume, below
+            e_per_mm = block.extruded_mm / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
             rows = np.concatenate([block.start[:, :2], block.end[:, :2], block.end[:, 2:3], bw[:, None],
-                                   block.layer[:, None]], axis=1)
+                                   block.layer[:, None], e_per_mm[:, None]], axis=1)
             is_part = ext & (cls_arr == _PART)
             early = is_part & (block.layer < 0)
             if early.any():
@@ -237,7 +241,8 @@ class ToolpathSource:
                 part_rows = np.asarray(part_rows)[~apart]
                 stats.part_segments = len(part_rows)
         layers, part_layer, support_layer, outer_layer = _printed_layers(
-            parser, heights, part_rows, support_rows, np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8)))
+            parser, heights, part_rows, support_rows, np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8)),
+            settings.get("layer_height_mm"))
         if (support_layer < 0).any():  # support before the first layer marker: start G-code, not the part's
             stats.aux_segments += int((support_layer < 0).sum())
             support_rows, support_layer = np.asarray(support_rows)[support_layer >= 0], support_layer[support_layer >= 0]
@@ -256,6 +261,10 @@ class ToolpathSource:
         stats.open_outer_loops = n_open
         if parser.summary.layer_markers:
             _walls_only(loops, layers, filler[1:])
+        beads = BeadWidths.of(parser, settings, xy_mm)
+        stats.bead_notes = beads.notes
+        part_rows = beads.resolve(part_rows, part_layer, layers)
+        support_rows = beads.resolve(support_rows, support_layer, layers)
         return cls(_by_level(part_rows, part_layer, layers, n), _by_level(support_rows, support_layer, layers, n),
                    _loops_by_level(loops, layers), layers=layers, xy_mm=xy_mm, layer_height_mm=layer_height_mm,
                    sample_step_mm=step, stats=stats, path=str(path))
@@ -386,8 +395,12 @@ class ToolpathSource:
     def _layer_image(self, k: int) -> np.ndarray:
         """(ny * nx,) bool: the cells holding part material of grid layer k.
 
-        O(samples + cells): the samples are scattered into a boolean image of the bounds;
-        the last `_CACHE_LAYERS` images are kept (the pipeline walks the layers in order).
+        O(samples + cells): the samples are scattered into a boolean image of the bounds, and
+        every cell a bead's centreline passes through is set too (`supercover_cells`), so a
+        continuous bead is a 4-connected run of cells that 8-connected air cannot cross; the
+        seams of the level's closed outer loops (the short chord from a loop's end back to its
+        start) likewise. The last `_CACHE_LAYERS` images are kept (the pipeline walks the layers
+        in order).
         """
         image = self._cells_cache.get(k)
         if image is None:
@@ -395,14 +408,25 @@ class ToolpathSource:
             image = np.zeros(nx * ny, bool)
             off = self._part_offsets
             if 0 <= k < len(off) - 1:
-                pts = self._sample(self._part_rows[off[k] : off[k + 1]])
+                seg = np.asarray(self._part_rows[off[k] : off[k + 1]], dtype=np.float64)
+                pts = self._sample(seg)
                 col = np.clip(np.floor((pts[:, 0] - self.bounds_mm[0, 0]) / self.xy_mm).astype(np.int64), 0, nx - 1)
                 row = np.clip(np.floor((pts[:, 1] - self.bounds_mm[0, 1]) / self.xy_mm).astype(np.int64), 0, ny - 1)
                 image[row * nx + col] = True
+                image[supercover_cells(np.concatenate([seg[:, :4], self._seams(k)]), self.bounds_mm[0, :2],
+                                       self.xy_mm, nx, ny)] = True
             if len(self._cells_cache) >= _CACHE_LAYERS:
                 self._cells_cache.pop(next(iter(self._cells_cache)))
             self._cells_cache[k] = image
         return image
+
+    def _seams(self, k: int) -> np.ndarray:
+        """(s, 4) the closing chords, shorter than a cell, of level k's outer loops (the seam gap)."""
+        loops = self.outer_loops.get(k, []) + self.outer_loops.get(-1 - k, [])
+        if not loops:
+            return np.zeros((0, 4))
+        ends = np.array([np.concatenate([lp[-1], lp[0]]) for lp in loops])
+        return ends[np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1]) <= self.xy_mm]
 
     def _lanes(self, width: np.ndarray) -> np.ndarray:
         """Sample lines across each bead: (s,) int >= 1 (see `_sample`)."""
@@ -499,6 +523,63 @@ class ToolpathSource:
         # the boundary loop of each concentric family (see `boundary_loops`)
         loops += boundary_loops(self.outer_loops.get(-1 - k, []), self.xy_mm)
         return even_odd_mask(loops, xs, ys)
+
+
+def supercover_cells(seg: np.ndarray, origin: np.ndarray, cell_mm: float, nx: int, ny: int) -> np.ndarray:
+    """Flat cells (row * nx + col) of every cell each segment's line passes through.
+
+    Parameters
+    ----------
+    seg : (m, 4) x0 y0 x1 y1, mm ; origin : (2,) corner of cell (0, 0), mm ; cell_mm : float
+    nx, ny : int
+        Grid size; cells beyond it are clamped onto its edge.
+
+    Returns
+    -------
+    (c,) int64, repeats allowed: per segment its start cell and the cell entered at each grid
+    line it crosses, in order (a 4-connected run: at a corner crossing one of the two side
+    cells is included).
+
+    Notes
+    -----
+    O(m + cells crossed), vectorised: the crossings' parameters along each segment are sorted
+    per segment and turned into unit steps.
+
+    Examples
+    --------
+    >>> sorted(supercover_cells(np.array([[0.5, 0.5, 2.5, 1.5]]), np.zeros(2), 1.0, 4, 4).tolist())
+    [0, 1, 5, 6]
+    """
+    a = (np.asarray(seg[:, 0:2], np.float64) - origin) / cell_mm
+    b = (np.asarray(seg[:, 2:4], np.float64) - origin) / cell_mm
+    c0 = np.floor(a).astype(np.int64)
+    c1 = np.floor(b).astype(np.int64)
+    d = b - a
+    steps = np.abs(c1 - c0)  # (m, 2) grid lines crossed in x and in y
+    seg_ids, ts, axes = [], [], []
+    for axis in (0, 1):
+        n = steps[:, axis]
+        sid = np.repeat(np.arange(len(a)), n)
+        k = np.arange(len(sid)) - np.repeat(np.cumsum(n) - n, n)
+        up = d[sid, axis] > 0
+        line = np.where(up, c0[sid, axis] + 1 + k, c0[sid, axis] - k)
+        ts.append((line - a[sid, axis]) / np.where(d[sid, axis] == 0, 1.0, d[sid, axis]))
+        seg_ids.append(sid)
+        axes.append(np.full(len(sid), axis, np.int8))
+    sid, t, axis = np.concatenate(seg_ids), np.concatenate(ts), np.concatenate(axes)
+    order = np.lexsort((t, sid))
+    sid, axis = sid[order], axis[order]
+    sign = np.sign(d).astype(np.int64)
+    step_x = np.where(axis == 0, sign[sid, 0], 0)
+    step_y = np.where(axis == 1, sign[sid, 1], 0)
+    # running position within each segment: cumulative steps minus those of earlier segments
+    cx, cy = np.cumsum(step_x), np.cumsum(step_y)
+    first = np.searchsorted(sid, np.arange(len(a)))  # index of each segment's first crossing
+    before_x = np.concatenate([[0], cx])[first]
+    before_y = np.concatenate([[0], cy])[first]
+    col = np.concatenate([c0[:, 0], c0[sid, 0] + cx - before_x[sid]])
+    row = np.concatenate([c0[:, 1], c0[sid, 1] + cy - before_y[sid]])
+    return np.clip(row, 0, ny - 1) * nx + np.clip(col, 0, nx - 1)
 
 
 def even_odd_mask(loops: list[np.ndarray], xs: np.ndarray, ys: np.ndarray, rule: str = "even-odd") -> np.ndarray:
@@ -743,7 +824,7 @@ class _PathHeights:
 
 
 def _printed_layers(parser: GcodeParser, heights: _PathHeights, part: np.ndarray, support: np.ndarray,
-                    outer: np.ndarray):
+                    outer: np.ndarray, nominal_mm: float | None):
     """The job's printed layers and the printed layer of every part, support and outer row.
 
     With layer markers a row's layer is its marker layer (column 6); without, the layers are
@@ -755,11 +836,12 @@ def _printed_layers(parser: GcodeParser, heights: _PathHeights, part: np.ndarray
     if s.layer_markers:
         is_part = np.zeros(len(s.layer_z_mm), bool)
         is_part[np.unique(np.asarray(part[:, 6], np.int64)).clip(0)] = len(part) > 0
-        layers = printed.from_markers(s.layer_z_mm, heights.per_layer(s.layer_height_mm), is_part)
+        layers = printed.from_markers(s.layer_z_mm, heights.per_layer(s.layer_height_mm), is_part, s.layer_number,
+                                      nominal_mm)
         return (layers, np.asarray(part[:, 6], np.int64), np.asarray(support[:, 6], np.int64),
                 np.asarray(outer[:, 7], np.int64))
     ids, layers = printed.from_moves(np.concatenate([np.asarray(part[:, 4], np.float64),
-                                                    np.asarray(support[:, 4], np.float64)]))
+                                                    np.asarray(support[:, 4], np.float64)]), nominal_mm)
     tops = layers.top_mm
     near = np.clip(np.searchsorted(tops, np.asarray(outer[:, 4], np.float64) - LAYER_MEET_TOL_MM), 0, max(len(tops) - 1, 0))
     return layers, ids[: len(part)], ids[len(part):], near.astype(np.int64)
