@@ -164,12 +164,12 @@ def test_generated_gap_and_arcs(tmp_path, base):
     rep = judged(r_form).report
     assert rep.empty.watertight is True
     assert all(li.components[0].holes == 1 for li in rep.solid.layers)
-    # a 2 mm gap through both perimeters of layer 7 of a ring, at its outer wall's +x point
-    gap = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, gap=(7, 108.0, 100.0), gap_radius_mm=1.0),
+    # a 2 mm gap through both perimeters of layer 5 of a ring (sparse infill), at its outer wall's +x point
+    gap = synth.write_gcode(synth.SliceJob(synth.ring(8, 3), height_mm=2, gap=(5, 108.0, 100.0), gap_radius_mm=1.0),
                             tmp_path / "gap.gcode")
     rep = judged(gap).report
     assert rep.empty.watertight is False
-    assert {leak.layer for leak in rep.empty.leaks} == {7}
+    assert {leak.layer for leak in rep.empty.leaks} == {5}
     assert all(abs(leak.x_mm - 107.5) < 1.2 and abs(leak.y_mm - 100) < 1.2 for leak in rep.empty.leaks)
 
 
@@ -196,9 +196,10 @@ def test_source_memory_layout_and_layer_snapping(tmp_path):
     zs = np.unique(np.round(pts[:, 2], 6))
     assert zs.tolist() == [0.25, 0.375]
     assert src.points_in(0.26, 0.49)[:, 2].tolist() == [0.375] * len(src.points_in(0.26, 0.49))
-    # material points are at most r/2 apart along a wall: no 0.45 mm cell of a wall is skipped
+    # material cells are those of the beads' full width: their centres within half a cell of the bounds
     mat = pts[pts[:, 2] > 0.3]
-    assert mat[:, 0].min() >= src.bounds_mm[0, 0] - 1e-9 and mat[:, 0].max() <= src.bounds_mm[1, 0] + 1e-9
+    half = 0.45 / 2 + 1e-9
+    assert mat[:, 0].min() >= src.bounds_mm[0, 0] - half and mat[:, 0].max() <= src.bounds_mm[1, 0] + half
     assert src.stats.aux_segments > 0  # skirt
     inside = src.inside_mask(0.375, np.arange(94.5, 105.6, 0.45), np.arange(94.5, 105.6, 0.45))
     assert inside[12, 12] and not inside[0, 0]

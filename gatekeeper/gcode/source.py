@@ -38,6 +38,10 @@ __all__ = ["ToolpathSource", "ToolpathStats", "even_odd_mask", "boundary_loops",
 
 _PART, _SUPPORT, _AUX = 0, 1, 2
 _CACHE_LAYERS = 4  # layer cell sets kept for contact points (the pipeline walks layers in order)
+# Sample lanes stop this many cells inside a bead's edges. 0: a cell the bead touches at all is
+# filled, so the slivers of air between beads that touch in print (0.1-0.3 mm, where infill
+# meets a perimeter at an angle) do not open a phantom path to the outside (docs/gcode.md)
+BEAD_INSET_CELLS = 0.0
 
 
 @dataclass
@@ -100,7 +104,8 @@ class ToolpathSource:
     """
 
     def __init__(self, part: tuple[np.ndarray, np.ndarray], support: tuple[np.ndarray, np.ndarray],
-                 loops: dict[int, list[np.ndarray]], *, layers: PrintedLayers, xy_mm: float,
+                 loops: dict[int, list[np.ndarray]], *, seams: dict[int, list[np.ndarray]],
+                 layers: PrintedLayers, xy_mm: float,
                  layer_height_mm: float, sample_step_mm: float, stats: ToolpathStats, path: str = ""):
         self.path = path
         self.xy_mm = float(xy_mm)
@@ -112,12 +117,13 @@ class ToolpathSource:
         self._part_rows, self._part_offsets = part
         self._support_rows, self._support_offsets = support
         self.outer_loops = loops
+        self._seam_chords = seams
         self.n_layers = len(self._part_offsets) - 1
         if len(self._part_rows):
             seg = self._part_rows
             lo = np.minimum(seg[:, 0:2], seg[:, 2:4]).min(axis=0).astype(np.float64)
             hi = np.maximum(seg[:, 0:2], seg[:, 2:4]).max(axis=0).astype(np.float64)
-            pad = max(0.0, float(seg[:, 5].max()) / 2 - self.xy_mm / 4)  # outer lanes of the widest bead
+            pad = float(self._half(np.array([seg[:, 5].max()]))[0])  # outer lanes of the widest bead
             lo, hi = lo - pad, hi + pad
         else:
             lo = hi = np.zeros(2)
@@ -255,8 +261,10 @@ class ToolpathSource:
         # (PrusaSlicer stops 15 % of the nozzle short: the seam gap)
         outer = np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8))
         keep = outer_layer >= 0
+        seams: dict[int, list[np.ndarray]] = {}
         loops, n_open = _outer_loops([np.column_stack([outer[keep, :4], outer_layer[keep], outer[keep, 5:7]])],
-                                     tol_mm=0.25 * max(width, xy_mm))
+                                     tol_mm=0.25 * max(width, xy_mm), seams=seams)
+        loops = _closed_loops(loops, max(width, xy_mm))
         stats.outer_loops = sum(len(v) for v in loops.values())
         stats.open_outer_loops = n_open
         if parser.summary.layer_markers:
@@ -265,8 +273,9 @@ class ToolpathSource:
         stats.bead_notes = beads.notes
         part_rows = beads.resolve(part_rows, part_layer, layers)
         support_rows = beads.resolve(support_rows, support_layer, layers)
+        seams = {k: [c for c in v if np.hypot(c[2] - c[0], c[3] - c[1]) <= max(width, xy_mm)] for k, v in seams.items()}
         return cls(_by_level(part_rows, part_layer, layers, n), _by_level(support_rows, support_layer, layers, n),
-                   _loops_by_level(loops, layers), layers=layers, xy_mm=xy_mm, layer_height_mm=layer_height_mm,
+                   _loops_by_level(loops, layers), seams=_loops_by_level(seams, layers), layers=layers, xy_mm=xy_mm, layer_height_mm=layer_height_mm,
                    sample_step_mm=step, stats=stats, path=str(path))
 
     def _layer_key(self, z: np.ndarray) -> np.ndarray:
@@ -421,25 +430,28 @@ class ToolpathSource:
         return image
 
     def _seams(self, k: int) -> np.ndarray:
-        """(s, 4) the closing chords, shorter than a cell, of level k's outer loops (the seam gap)."""
-        loops = self.outer_loops.get(k, []) + self.outer_loops.get(-1 - k, [])
-        if not loops:
-            return np.zeros((0, 4))
-        ends = np.array([np.concatenate([lp[-1], lp[0]]) for lp in loops])
-        return ends[np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1]) <= self.xy_mm]
+        """(s, 4) level k's seam gaps: a closed outer loop's last extruded point to its first, when
+        less than a bead apart (PrusaSlicer stops 15 % of the nozzle short of the start)."""
+        chords = self._seam_chords.get(k, [])
+        return np.array(chords) if chords else np.zeros((0, 4))
+
+    def _half(self, width: np.ndarray) -> np.ndarray:
+        """Half the span of a bead's sample lanes, mm (see `_sample`)."""
+        return np.maximum(0.0, np.asarray(width, np.float64) / 2 - BEAD_INSET_CELLS * self.xy_mm)
 
     def _lanes(self, width: np.ndarray) -> np.ndarray:
         """Sample lines across each bead: (s,) int >= 1 (see `_sample`)."""
-        half = np.maximum(0.0, width / 2 - self.xy_mm / 4)
+        half = self._half(width)
         return np.where(half > 0, np.ceil(2 * half / self.sample_step_mm).astype(np.int64) + 1, 1)
 
     def _sample(self, seg: np.ndarray) -> np.ndarray:
         """Points covering each bead, at most `sample_step_mm` apart along and across: (p, 2).
 
         A bead of width w is sampled on lanes parallel to its centreline, evenly spread over
-        +-(w/2 - r/4) (r the cell size): a cell the bead covers for more than a quarter cell
-        receives a point, so solid infill and wide first layers rasterise without false air
-        stripes, while a real gap (a missing segment) stays open.
+        +-(w/2 - BEAD_INSET_CELLS r) (r the cell size): every cell the bead covers (by more
+        than that inset) receives a point, so solid infill, wide first layers and beads that
+        touch rasterise without false air between them, while a real gap wider than a cell
+        (a missing segment) stays open.
 
         O(p): one repeat and one interpolation over all segments at once.
         """
@@ -452,7 +464,7 @@ class ToolpathSource:
         n = np.maximum(1, np.ceil(length / self.sample_step_mm).astype(np.int64))  # intervals per segment
         if seg.shape[1] > 5:
             lanes = self._lanes(seg[:, 5])
-            half = np.maximum(0.0, seg[:, 5] / 2 - self.xy_mm / 4)
+            half = self._half(seg[:, 5])
         else:
             lanes, half = np.ones(len(seg), np.int64), np.zeros(len(seg))
         # per segment: first lane's start, step along, step across (all (m, 2))
@@ -688,7 +700,8 @@ def boundary_loops(loops: list[np.ndarray], width_mm: float) -> list[np.ndarray]
     return keep
 
 
-def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list[np.ndarray]], int]:
+def _outer_loops(moves: list[np.ndarray], tol_mm: float,
+                 seams: dict[int, list[np.ndarray]] | None = None) -> tuple[dict[int, list[np.ndarray]], int]:
     """Closed outer-perimeter paths per printed layer from the perimeter-typed moves.
 
     `moves` are (k, 7) rows x0 y0 x1 y1 layer extruding outer, in file order (layer: the
@@ -697,7 +710,8 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list
     A loop opens at an outer- or overhang-typed extruding move and follows every such move
     (extruding or not: a travel inside a loop is a gap in the wall, not the loop's end) until
     the nozzle is back within `tol_mm` of the loop's start, after at least 12 `tol_mm` of
-    path. A loop still open when an extrusion starts another layer, or at the end, is closed
+    path; the start may also be where the outer-typed travels leading into it began (a wall
+    whose first stretch lays nothing). A loop still open when an extrusion starts another layer, or at the end, is closed
     by its chord. A path that jumps (its next move starts elsewhere, because moves of other
     types came between) before it met an outer move was an overhang piece of an inner
     perimeter: it is dropped. A layer keeps its loops that hold an outer move; a layer with
@@ -706,7 +720,9 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list
 
     Returns
     -------
-    ({printed layer: [loop (p, 2)]}, number of loops closed by a chord)
+    ({printed layer: [loop (p, 2)]}, number of loops closed by a chord) ; `seams`, when given,
+    receives per printed layer the (x0, y0, x1, y1) from each closed loop's last extruded point
+    to its first (the seam's gap).
 
     Notes
     -----
@@ -748,11 +764,21 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list
         if len(loop) >= (4 if forced else 3):
             found.setdefault(int(key[j]), []).append((loop, has_outer))
             n_open += int(forced)
+            if seams is not None and not forced:
+                first = j + int(np.argmax(ext[j : last + 1]))
+                final = last - int(np.argmax(ext[j : last + 1][::-1]))
+                seams.setdefault(int(key[j]), []).append(np.array([x1[final], y1[final], x0[first], y0[first]]))
 
     pos = 0  # index into ext_idx of the next candidate loop start
+    floor = 0  # the first move after the last loop (a leading travel chain stops there)
     while pos < len(ext_idx):
         j = int(ext_idx[pos])
         e = cut_at[j]
+        # outer-typed travels that lead into this loop (extrusion removed at its start): the loop
+        # may come back to where they began instead
+        lead = j
+        while lead - 1 >= max(floor, j - 64) and not ext[lead - 1] and key[lead - 1] == key[j] and jump2[lead] <= 1e-12:
+            lead -= 1
         # the loop's end is searched in a window that doubles until it holds the end (a closure
         # or a jump) or reaches the layer's cut: first hits in a prefix are the first hits, and
         # a layer of many loops costs O(moves), not O(loops x moves)
@@ -763,7 +789,10 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list
             cum_outer = np.maximum.accumulate(np.concatenate([[outer[j]], outer[w]]))  # outer met up to and incl. i
             abandon = (jump2[w] > tol2) & ~cum_outer[:-1]
             cum_len = seg_len[j] + np.cumsum(seg_len[w])
-            closes = (cum_len > 12 * tol_mm) & (((x1[w] - x0[j]) ** 2 + (y1[w] - y0[j]) ** 2) <= tol2)
+            # (w, chain) closes at the start of one of the leading travels
+            near_lead = ((x1[w, None] - x0[None, lead:j]) ** 2 + (y1[w, None] - y0[None, lead:j]) ** 2) <= tol2
+            at_lead = near_lead.any(axis=1)
+            closes = (cum_len > 12 * tol_mm) & ((((x1[w] - x0[j]) ** 2 + (y1[w] - y0[j]) ** 2) <= tol2) | at_lead)
             a = np.flatnonzero(abandon)
             c = np.flatnonzero(closes)
             a = int(a[0]) if len(a) else None
@@ -774,12 +803,14 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float) -> tuple[dict[int, list
         if a is not None and (c is None or a <= c):
             restart = j + 1 + a  # the move that jumped: a new loop if it extrudes
         elif c is not None:
-            emit(j, j + 1 + c, False, bool(cum_outer[c + 1]))
+            start = lead + int(np.argmax(near_lead[c])) if at_lead[c] else j
+            emit(start, j + 1 + c, False, bool(cum_outer[c + 1]))
             restart = j + 2 + c
         else:
             emit(j, e - 1, True, bool(cum_outer[-1]))
             restart = e
         pos = int(np.searchsorted(ext_idx, restart))
+        floor = restart
     loops: dict[int, list[np.ndarray]] = {}
     for k, items in found.items():
         outer_loops = [lp for lp, is_outer in items if is_outer]
@@ -870,6 +901,20 @@ def _by_level(rows: np.ndarray, layer: np.ndarray, layers: PrintedLayers, n: int
         order = np.argsort(level, kind="stable")
         rows, level = np.asarray(rows)[order], level[order]
     return rows, np.searchsorted(level, np.arange(n + 1), side="left")
+
+
+def _closed_loops(loops: dict[int, list[np.ndarray]], near_mm: float) -> dict[int, list[np.ndarray]]:
+    """The loops that close: back at their start, or ending within `near_mm` (a bead) of it.
+
+    An outer path that ends far from its start (Arachne's open thin-wall lines, pieces of a
+    perimeter the slicer split) bounds nothing: the chord that would close it runs through air.
+    """
+    out = {}
+    for k, items in loops.items():
+        keep = [lp for lp in items if float(np.hypot(*(lp[-1] - lp[0]))) <= near_mm]
+        if keep:
+            out[k] = keep
+    return out
 
 
 def _walls_only(loops: dict[int, list[np.ndarray]], layers: PrintedLayers, filler: np.ndarray) -> None:
