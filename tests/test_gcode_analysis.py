@@ -339,6 +339,7 @@ def test_variable_layer_heights_are_layers_as_printed(tmp_path, base):
     assert parser.summary.layer_height_mm == pytest.approx([0.2, 0.1, 0.1, 0.2, 0.2, 0.1, 0.1, 0.2])
     rep = judged(path).report
     assert rep.layers == 8  # one analysis layer per printed layer, whatever its height
+    assert [li.z_mm for li in rep.solid.layers] == pytest.approx([0.0] + zs[:-1])  # each layer's base, real z
     assert any(n.startswith("variable layer heights 0.1-0.2 mm") for n in rep.model.notes)
     assert rep.solid.bodies == 1 and rep.solid.islands == 0 and rep.empty.watertight is True
 

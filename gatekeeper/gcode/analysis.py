@@ -18,6 +18,7 @@ May import: results, errors, models.model, gcode, topology (never analysis, prof
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,11 +111,13 @@ def analyze_gcode(
     source = ToolpathSource.from_gcode(
         path, xy_mm=res.xy_mm, layer_height_mm=res.layer_height_mm,
         extrusion_width_mm=settings.get("extrusion_width_mm") or settings.get("nozzle_diameter_mm"),
-        on_block=checker.feed if checker is not None else None, parser=parser)
+        on_block=checker.feed if checker is not None else None, parser=parser, settings=settings)
     check_results = checker.finish(parser) if checker is not None else []
     t_load = time.perf_counter() - t_start
 
     grid = LayerGrid.covering(source.bounds_mm, res.xy_mm, res.layer_height_mm, res.overlap_mm)
+    # the levels of the printed layers are the grid's layers: report their real z
+    grid = dataclasses.replace(grid, bottoms_mm=source.level_bottoms_mm(grid.n_layers))
     inside = source.inside_mask if source.has_inside else None
     t_topo = time.perf_counter()
     from gatekeeper.topology.parallel import choose_workers
@@ -180,7 +183,8 @@ def _preview_points(source) -> np.ndarray:
     step = max(1, len(rows) // MAX_PREVIEW_POINTS)
     seg = np.asarray(rows[::step], dtype=np.float64)
     k = source._layer_key(seg[:, 4])
-    z = source.z0_mm + (k + 0.5) * source.layer_height_mm
+    b = source.layers.boundaries_mm
+    z = 0.5 * (b[np.minimum(k, len(b) - 2)] + b[np.minimum(k + 1, len(b) - 1)])  # the level's real middle
     return np.column_stack([seg[:, 2], seg[:, 3], z])
 
 
@@ -227,12 +231,13 @@ def _notes(settings: dict, source, parser) -> list[str]:
                      "(not part of the part's topology; islands it reaches are not held)")
     if st.min_layer_step_mm is not None and st.max_layer_step_mm is not None and st.max_layer_step_mm - st.min_layer_step_mm > 1e-3:
         notes.append(f"variable layer heights {st.min_layer_step_mm:.3g}-{st.max_layer_step_mm:.3g} mm, "
-                     f"snapped to {source.layer_height_mm:g} mm layers")
+                     "each printed layer analysed at its own z")
+    notes.extend(st.bead_notes)
     if not source.has_inside:
         notes.append("no outer perimeter markers: inside/outside by the point-cloud criterion")
     elif st.open_outer_loops:
         notes.append(f"{st.open_outer_loops} outer perimeter path(s) did not return to their start (closed by a chord)")
-    notes.append(f"grid z0 {source.z0_mm:.3f} mm (first layer at z {st.z_first_mm:.3f} mm)")
+    notes.append(f"{st.print_layers:,} printed layers in {source.n_layers:,} levels (first layer at z {st.z_first_mm:.3f} mm)")
     return notes
 
 

@@ -503,7 +503,16 @@ class ToolpathSource:
         return self.stats.outer_loops > 0
 
     def grid_layer_of(self, z_mm: float) -> int:
-        return int(math.floor((z_mm - self.z0_mm) / self.layer_height_mm))
+        """The level whose (bottom, top] holds z, mm (real z, as `level_bottoms_mm` gives them)."""
+        return int(np.searchsorted(self.layers.boundaries_mm, z_mm, side="left")) - 1
+
+    def level_bottoms_mm(self, n: int) -> tuple[float, ...]:
+        """The real z of levels 0..n-1's bottoms and of level n-1's top (n + 1 values), mm; levels
+        past the last printed one continue at the nominal layer height."""
+        b = list(self.layers.boundaries_mm[: n + 1])
+        while len(b) < n + 1:
+            b.append(b[-1] + self.layer_height_mm)
+        return tuple(float(v) for v in b)
 
     def inside_mask(self, z_mm: float, xs_mm: np.ndarray, ys_mm: np.ndarray) -> np.ndarray:
         """Cells inside the part at height z: even-odd fill of that layer's outer perimeter loops.

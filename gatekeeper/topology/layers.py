@@ -43,6 +43,11 @@ class LayerGrid:
         o, mm, 0 < o < dz: the band around each layer boundary whose points belong to both layers.
     nx, ny, n_layers : int
         Cells in x (columns), in y (rows) and layers.
+    bottoms_mm : tuple of float or None
+        The real z of each layer's bottom and of the top of the last (n_layers + 1 values), for
+        a stack of unequal layers laid on the grid's equal steps (G-code's printed layers):
+        `layer_bottom` and `layer_centre` then give real z, while the slabs stay the equal
+        steps the source reads its layers from. None: z0 + i * dz.
 
     Examples
     --------
@@ -62,6 +67,7 @@ class LayerGrid:
     nx: int
     ny: int
     n_layers: int
+    bottoms_mm: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if not (self.xy_mm > 0 and self.layer_height_mm > 0):
@@ -113,10 +119,14 @@ class LayerGrid:
 
     def layer_bottom(self, i: int) -> float:
         """z of the bottom of layer i, mm."""
+        if self.bottoms_mm is not None and 0 <= i < len(self.bottoms_mm):
+            return self.bottoms_mm[i]
         return self.z0 + i * self.layer_height_mm
 
     def layer_centre(self, i: int) -> float:
         """z of the middle of layer i, mm (where containment is asked)."""
+        if self.bottoms_mm is not None and 0 <= i < len(self.bottoms_mm) - 1:
+            return 0.5 * (self.bottoms_mm[i] + self.bottoms_mm[i + 1])
         return self.z0 + (i + 0.5) * self.layer_height_mm
 
     def slab(self, i: int) -> tuple[float, float]:

@@ -16,8 +16,7 @@ import pytest
 
 import defects
 import slicing
-from gatekeeper.gcode.analysis import analyze_gcode
-from gatekeeper.profile import resolve_resolution
+from gatekeeper.judge import JudgeOptions, judge_job
 
 MATRIX = slicing.load_matrix()
 CONFIGS = ["prusa-defaults", "cura-ender3"]
@@ -31,7 +30,7 @@ def sliced_box(request, corpus_dir):
         pytest.skip(reason)
     path = slicing.slice_model(MATRIX.models["20mmbox-crlf"], config)
     text = path.read_text()
-    rep = analyze_gcode(path, resolution=resolve_resolution()).report
+    rep = judge_job(None, path, JudgeOptions()).report
     assert rep.verdict.decision == "release", rep.verdict.reasons  # the sound box first
     return request.param, text
 
@@ -39,7 +38,7 @@ def sliced_box(request, corpus_dir):
 def _judge(tmp_path, name: str, text: str):
     path = tmp_path / f"{name}.gcode"
     path.write_text(text)
-    return analyze_gcode(path, resolution=resolve_resolution()).report
+    return judge_job(None, path, JudgeOptions()).report
 
 
 def _named(reason: str) -> tuple[int, float, float]:
