@@ -103,12 +103,13 @@ def test_a_printer_that_cannot_be_confirmed_safe_is_said_so_loudly(tmp_path):
     with pty_simulator(line_time_s=0.001, clock_speed=2000.0, reset_on_open=False,
                        faults="fatal_at:300") as (printer, device):
         job, log, notes = _run(tmp_path, device, "\n".join(bracket_gcode()) + "\n")
-        tail = job_lines(printer.executed)[299:]
+        received = _commands(list(printer.transcript))
     assert job.state == "interrupted", job.reason
     assert "THE PRINTER WAS NOT CONFIRMED SAFE" in job.reason and "halted" in job.reason
     assert "ERROR" in log and "NOT CONFIRMED SAFE" in log
     assert notes and "NOT CONFIRMED SAFE" in notes[0]["reason"]
-    assert tail == []  # nothing was sent to a halted board
+    fatal = next(i for i, (number, _c, _v) in enumerate(received) if number == 300)
+    assert not {c for _n, c, _v in received[fatal + 1:]} & set(MAKE_SAFE)  # no make-safe line to a halted board
 
 
 def test_gatekeeper_simulate_no_reset_on_open_reports_its_heaters_off_after_the_failed_stream(tmp_path):
