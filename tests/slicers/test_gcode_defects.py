@@ -18,6 +18,7 @@ import defects
 import slicing
 from gatekeeper.judge import JudgeOptions, judge_job
 
+pytestmark = pytest.mark.corpus  # the corpus 20 mm box
 MATRIX = slicing.load_matrix()
 CONFIGS = ["prusa-defaults", "cura-ender3"]
 
