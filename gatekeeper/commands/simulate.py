@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="firmware to behave like (default marlin: Marlin 2.1)")
     parser.add_argument("--faults", default="",
                         help="fault plan, e.g. corrupt:0.02,drop_ok:0.01,reset_at:500,disconnect_at:800,"
-                             "fatal_at:300,slow:0.05")
+                             "fatal_at:300,garble_at:400,slow:0.05")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fault draws (default 0)")
     parser.add_argument("--baud", type=int, default=DEFAULT_BAUD,
                         help=f"line speed to throttle to, bits/s, 10 bits a byte (default {DEFAULT_BAUD}; 0 = none)")

@@ -1,6 +1,7 @@
 """Seeded, reproducible fault injection for the simulated printer.
 
-A plan is written as ``corrupt:0.02,drop_ok:0.01,reset_at:500,disconnect_at:800,fatal_at:300,slow:0.05``:
+A plan is written as ``corrupt:0.02,drop_ok:0.01,reset_at:500,disconnect_at:800,fatal_at:300,slow:0.05``
+(and ``garble_at:N``):
 
 corrupt:R        R of the numbered lines received get exactly one corrupted byte (before the
                  firmware checks them, so it sees a bad checksum or line number)
