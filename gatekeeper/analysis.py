@@ -103,7 +103,7 @@ def analyze_model(
     ModelError
         No finite points, or the grid would exceed MAX_CELLS_PER_LAYER / MAX_LAYERS.
     ResolutionError
-        Overlap not strictly between 0 and the layer height.
+        `homology` is neither "euler" nor "ripser".
 
     Notes
     -----
@@ -111,7 +111,6 @@ def analyze_model(
     which streams layer by layer (O(cells + points) time, one layer pair of memory).
     """
     t_start = time.perf_counter()
-    _check_resolution(resolution, model.path)
     if homology not in ("euler", "ripser"):
         raise ResolutionError(f"homology must be 'euler' or 'ripser', not {homology!r}", model.path)
     placed = _place_on_bed(model, points_only=points_only)
@@ -270,13 +269,6 @@ def extent_problems(bounds_mm: np.ndarray, resolution: Resolution) -> list[str]:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _check_resolution(resolution: Resolution, path: str | None) -> None:
-    dz, o = resolution.layer_height_mm, resolution.overlap_mm
-    if not (0 < o < dz):
-        raise ResolutionError(f"overlap {o:g} mm must be greater than 0 and less than the layer height {dz:g} mm",
-                              path)
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:

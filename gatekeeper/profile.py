@@ -209,12 +209,12 @@ def _origin(level: str, given: dict, field: str, profile: PrinterProfile | None)
     return detail if detail.startswith(level) else f"{level} ({detail})"  # "gcode (...)" is not wrapped twice
 
 
-def gcode_level(settings: dict | None) -> dict:
+def gcode_level(settings: "GcodeSettings | None") -> dict:
     """A G-code header's slicing values as the ``gcode=`` level of `resolve_resolution`.
 
     Parameters
     ----------
-    settings : dict or None
+    settings : GcodeSettings or None
         From `gatekeeper.gcode.parse.read_settings`.
 
     Returns
@@ -222,28 +222,31 @@ def gcode_level(settings: dict | None) -> dict:
     dict
         layer_height_mm; xy_mm, the extrusion width, else the nozzle diameter (a line is about
         one nozzle wide); nozzle_diameter_mm; each only when the file states it, and ``sources``
-        naming the header line it came from.
+        naming the header line it came from. Never a machine limit (build volume): the
+        printer's and the profile's are checked against the G-code, not replaced by it.
 
     Examples
     --------
-    >>> gcode_level({"layer_height_mm": 0.2, "settings_source": {"layer_height_mm": "; layer_height = 0.2"}})
+    >>> from gatekeeper.gcode.settings import GcodeSettings
+    >>> gcode_level(GcodeSettings(layer_height_mm=0.2, sources={"layer_height_mm": "; layer_height = 0.2"}))
     {'layer_height_mm': 0.2, 'sources': {'layer_height_mm': '; layer_height = 0.2'}}
     """
-    settings = settings or {}
-    said = settings.get("settings_source", {})
     level: dict = {}
     sources: dict = {}
-    if settings.get("layer_height_mm"):
-        level["layer_height_mm"] = float(settings["layer_height_mm"])
+    if settings is None:
+        return {"sources": sources}
+    said = settings.sources
+    if settings.layer_height_mm:
+        level["layer_height_mm"] = settings.layer_height_mm
         sources["layer_height_mm"] = said.get("layer_height_mm", "layer height")
-    if settings.get("extrusion_width_mm"):
-        level["xy_mm"] = float(settings["extrusion_width_mm"])
+    if settings.extrusion_width_mm:
+        level["xy_mm"] = settings.extrusion_width_mm
         sources["xy_mm"] = said.get("extrusion_width_mm", "extrusion width")
-    if settings.get("nozzle_diameter_mm"):
-        level["nozzle_diameter_mm"] = float(settings["nozzle_diameter_mm"])
+    if settings.nozzle_diameter_mm:
+        level["nozzle_diameter_mm"] = settings.nozzle_diameter_mm
         sources["nozzle_diameter_mm"] = said.get("nozzle_diameter_mm", "nozzle diameter")
         if "xy_mm" not in level:
-            level["xy_mm"] = level["nozzle_diameter_mm"]
+            level["xy_mm"] = settings.nozzle_diameter_mm
             sources["xy_mm"] = f"{sources['nozzle_diameter_mm']} nozzle diameter"
     level["sources"] = sources
     return level
@@ -263,7 +266,8 @@ def resolve_resolution(
     profile : PrinterProfile or None
         The configured printer profile.
     cli, printer, gcode : dict or None
-        Values from the command line / config, the printer query and the job's G-code header,
+        Values from the command line / config, the printer's own answers and the job's G-code
+        header (`gcode_level` of its GcodeSettings),
         keyed by ``layer_height_mm``, ``xy_mm``, ``overlap_mm``, ``build_volume_mm`` ([x, y, z]
         mm) and ``nozzle_diameter_mm``. None values and other keys are ignored. An optional
         ``sources`` dict (field -> detail) annotates the origin, e.g. "gcode (; layer_height = 0.2)".
@@ -281,7 +285,11 @@ def resolve_resolution(
 
     Notes
     -----
-    Precedence per field: gcode > cli > printer > profile > default (the generic profile).
+    Precedence per slicing value (layer height, xy, overlap, nozzle): gcode > cli > printer >
+    profile > default (the generic profile). The ``printer`` level is what the printer
+    reports (`PrinterInfo.resolution_hints()`: its M115 area, its M862.1 nozzle). Machine
+    limits (the build volume) come from cli, else printer and profile, never from the G-code:
+    the G-code checks hold a job against them.
     An xy resolution not given at a level falls back to that level's nozzle diameter (an FDM
     printer lays lines about one nozzle wide). The printer's and the profile's build volumes
     are both physical limits, so the smaller of the two wins, axis by axis. The overlap
@@ -332,7 +340,7 @@ def resolve_resolution(
             sources["xy_mm"] = origin
             break
 
-    for level in ("gcode", "cli"):
+    for level in ("cli",):  # a machine limit: never the G-code's (the checks hold it against the printer's)
         given = levels[level]
         if given.get("build_volume_mm") is not None:
             origin = _origin(level, given, "build_volume_mm", profile)
@@ -365,10 +373,6 @@ def resolve_resolution(
             number = float(overlap)
         except (TypeError, ValueError):
             raise ResolutionError(f"overlap_mm from {origin} is not a number: {overlap!r}") from None
-        if not (math.isfinite(number) and 0 < number < layer):
-            raise ResolutionError(
-                f"overlap {overlap} mm (from {origin}) must be greater than 0 and less than the layer "
-                f"height {layer:g} mm (from {sources['layer_height_mm']})")
         values["overlap_mm"], sources["overlap_mm"] = number, origin
 
     shown = ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm")
@@ -380,13 +384,18 @@ def resolve_resolution(
         summary = given[0] + (f" (default {', '.join(defaulted)})" if defaulted else "")
     else:
         summary = ", ".join(f"{f.removesuffix('_mm')} {sources[f]}" for f in shown)
-    return Resolution(
-        layer_height_mm=values["layer_height_mm"],
-        xy_mm=values["xy_mm"],
-        overlap_mm=values["overlap_mm"],
-        build_volume_mm=values["build_volume_mm"],
-        nozzle_diameter_mm=values.get("nozzle_diameter_mm"),
-        profile=profile.name if profile is not None else None,
-        source=summary,
-        sources=sources,
-    )
+    try:
+        return Resolution(
+            layer_height_mm=values["layer_height_mm"],
+            xy_mm=values["xy_mm"],
+            overlap_mm=values["overlap_mm"],
+            build_volume_mm=values["build_volume_mm"],
+            nozzle_diameter_mm=values.get("nozzle_diameter_mm"),
+            profile=profile.name if profile is not None else None,
+            source=summary,
+            sources=sources,
+        )
+    except ValidationError as exc:  # the overlap rule is Resolution's own; say where each value came from
+        raise ResolutionError(
+            f"overlap {values['overlap_mm']:g} mm (from {sources['overlap_mm']}) must be greater than 0 and less than "
+            f"the layer height {values['layer_height_mm']:g} mm (from {sources['layer_height_mm']})") from exc

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gatekeeper.record_table import RecordTable
 
@@ -58,17 +58,28 @@ class Resolution(_Model):
     `sources` maps a field name ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm")
     to its origin, e.g. "cli", "gcode (; layer_height = 0.2)", "printer (M115 area:)",
     "profile prusa-mk4", "default". The most specific origin wins:
-    job G-code > CLI/config > printer query > profile > default.
+    job G-code > CLI/config > printer query > profile > default (gatekeeper.profile.resolve_resolution).
+
+    A Resolution checks itself: 0 < overlap < layer height (with no overlap no Mapper edge
+    forms; with a whole layer of it every layer is its neighbour). `model_copy(update=...)`
+    skips the check: build changed copies with `model_validate`.
     """
 
-    layer_height_mm: float = Field(gt=0)
-    xy_mm: float = Field(gt=0)
-    overlap_mm: float = Field(gt=0)
+    layer_height_mm: float = Field(gt=0, allow_inf_nan=False)
+    xy_mm: float = Field(gt=0, allow_inf_nan=False)
+    overlap_mm: float = Field(gt=0, allow_inf_nan=False)
     build_volume_mm: list[float] | None = None  # [x, y, z] printable extent
     nozzle_diameter_mm: float | None = None  # the nozzle the job is for, when known
     profile: str | None = None  # profile name when a profile was used
     source: str = "default"  # one-line summary of the origins
     sources: dict[str, str] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _overlap_below_the_layer(self) -> "Resolution":
+        if not self.overlap_mm < self.layer_height_mm:
+            raise ValueError(f"overlap {self.overlap_mm:g} mm must be greater than 0 and less than the layer "
+                             f"height {self.layer_height_mm:g} mm")
+        return self
 
 
 class ModelInfo(_Model):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from gatekeeper.analysis import analyze_file, analyze_model
 from gatekeeper.errors import ModelError, ResolutionError
@@ -59,7 +60,7 @@ def test_bad_models_and_resolutions_raise_one_line_errors():
     nan.vertices[3, 1] = np.nan
     with pytest.raises(ModelError, match="NaN"):
         analyze_model(nan, RES)
-    with pytest.raises(ResolutionError, match="overlap"):
-        analyze_model(_cloud(), Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=0.3))
+    with pytest.raises(ValidationError, match="overlap 0.3 mm must be greater than 0 and less than the layer"):
+        Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=0.3)  # a Resolution checks itself
     with pytest.raises(ResolutionError, match="homology"):
         analyze_model(_cloud(), RES, homology="gudhi")

@@ -141,3 +141,32 @@ def test_model_forbids_extra_keys():
     with pytest.raises(Exception):
         PrinterProfile(name="x", display_name="x", technology="fdm", firmware="marlin", layer_height_mm=0.2,
                        xy_mm=0.4, build_volume_mm=[1, 1, 1], colour="red")
+
+
+def test_each_level_in_its_place_and_the_gcode_never_sets_a_machine_limit():
+    from gatekeeper.gcode.settings import GcodeSettings
+    from gatekeeper.profile import gcode_level
+
+    mk4 = load_profile("prusa-mk4")
+    printer = {"nozzle_diameter_mm": 0.6, "build_volume_mm": [240, 200, 210], "layer_height_mm": 0.15}
+    header = gcode_level(GcodeSettings(layer_height_mm=0.3, nozzle_diameter_mm=0.6,
+                                       sources={"layer_height_mm": "; layer_height = 0.3"}))
+    header["build_volume_mm"] = [500, 500, 500]  # a level that tried to widen the machine
+    r = resolve_resolution(profile=mk4, cli={"overlap_mm": 0.1}, printer=printer, gcode=header)
+    assert r.layer_height_mm == 0.3 and r.sources["layer_height_mm"] == "gcode (; layer_height = 0.3)"
+    assert r.overlap_mm == 0.1 and r.sources["overlap_mm"] == "cli"
+    assert r.xy_mm == 0.6 and r.sources["xy_mm"].startswith("gcode")
+    assert r.build_volume_mm == [240, 200, 210] and r.sources["build_volume_mm"].startswith("printer")
+    without = resolve_resolution(profile=mk4, printer={"layer_height_mm": 0.15})
+    assert without.layer_height_mm == 0.15 and without.sources["layer_height_mm"] == "printer"
+
+
+def test_a_resolution_checks_its_own_overlap():
+    from pydantic import ValidationError
+
+    from gatekeeper.results import Resolution
+
+    assert Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=0.1).overlap_mm == 0.1
+    for overlap in (0.2, 0.3, 0.0, float("nan")):
+        with pytest.raises(ValidationError, match="overlap"):
+            Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=overlap)

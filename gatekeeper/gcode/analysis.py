@@ -53,7 +53,7 @@ def analyze_gcode(
     homology: str = "euler",
     persistence: bool = False,
     progress: Callable[[int, int], None] | None = None,
-    settings: dict | None = None,
+    settings: "GcodeSettings | None" = None,
     checker=None,
     model_report: AnalysisReport | None = None,
     workers: int | None = None,
@@ -69,7 +69,7 @@ def analyze_gcode(
     homology, persistence, progress, workers
         As in gatekeeper.analysis.analyze_model (the toolpaths, built once, are shared with
         the processes by fork).
-    settings : dict or None
+    settings : GcodeSettings or None
         `gatekeeper.gcode.parse.read_settings(path)`, when the caller has read it already.
     checker : GcodeChecker or None
         Safety checks fed by the same parse pass; their RuleResults land in `outcome.checks`.
@@ -110,7 +110,7 @@ def analyze_gcode(
     parser = GcodeParser(path)
     source = ToolpathSource.from_gcode(
         path, xy_mm=res.xy_mm, layer_height_mm=res.layer_height_mm,
-        extrusion_width_mm=settings.get("extrusion_width_mm") or settings.get("nozzle_diameter_mm"),
+        extrusion_width_mm=settings.extrusion_width_mm or settings.nozzle_diameter_mm,
         on_block=checker.feed if checker is not None else None, parser=parser, settings=settings)
     check_results = checker.finish(parser) if checker is not None else []
     t_load = time.perf_counter() - t_start
@@ -213,12 +213,11 @@ def _mark_supported(view: GraphSummary, source, grid) -> GraphSummary:
     return view.model_copy(update={"island_nodes": [m for m, _ in marked]})
 
 
-def _notes(settings: dict, source, parser) -> list[str]:
+def _notes(settings, source, parser) -> list[str]:
     st = source.stats
     notes = []
-    slicer = settings.get("slicer")
-    if slicer:
-        notes.append(f"sliced by {slicer}" + (f" for {settings['printer_model']}" if settings.get("printer_model") else ""))
+    if settings.slicer:
+        notes.append(f"sliced by {settings.slicer}" + (f" for {settings.printer_model}" if settings.printer_model else ""))
     notes.append(f"{parser.summary.lines:,} lines, {parser.summary.moves:,} moves ({st.part_segments:,} extruding "
                  f"the part, {st.support_segments:,} support, {st.aux_segments:,} skirt/brim/purge, "
                  f"{st.travel_moves:,} travel)")

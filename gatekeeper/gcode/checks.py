@@ -81,7 +81,7 @@ class GcodeChecker:
         volume wins, and the printer's own nozzle and model beat the profile's.
     allow : iterable of str
         Refused commands that the configuration allows anyway ("M500", ...).
-    settings : dict or None
+    settings : GcodeSettings or None
         read_settings(path), when already read.
     purge_allowance_mm : float or None
         How far outside the bed (x and y) a move may go; default DEFAULT_PURGE_ALLOWANCE_MM.
@@ -193,8 +193,8 @@ class GcodeChecker:
                 text = c.args.split("P", 1)[-1] if "P" in c.args.upper() else c.args
                 said, origin = text.strip().strip('"').strip().upper(), f"M862.3 at line {c.line}"
                 break
-        if said is None and self.settings.get("printer_model"):
-            said, origin = str(self.settings["printer_model"]).upper(), "; printer_model in the slicer settings"
+        if said is None and self.settings.printer_model:
+            said, origin = self.settings.printer_model.upper(), "; printer_model in the slicer settings"
         expected = want or "any (the profile names no printer model)"
         if not want or said is None:
             return RuleResult(name="gcode.printer_model", severity="hold", measured=said, expected=expected,
@@ -216,8 +216,8 @@ class GcodeChecker:
                 if v is not None:
                     said, origin = v, f"M862.1 at line {c.line}"
                     break
-        if said is None and self.settings.get("nozzle_diameter_mm"):
-            said, origin = float(self.settings["nozzle_diameter_mm"]), "; nozzle_diameter in the slicer settings"
+        if said is None and self.settings.nozzle_diameter_mm:
+            said, origin = self.settings.nozzle_diameter_mm, "; nozzle_diameter in the slicer settings"
         if have is None or said is None:
             return RuleResult(name="gcode.nozzle", severity="hold", measured=said,
                               expected="any" if have is None else f"{have:g} mm", passed=True,
@@ -308,7 +308,7 @@ class GcodeChecker:
             return RuleResult(name="gcode.complete", severity="hold", measured=summary.last_line[:40], expected=expected,
                               passed=False,
                               sentence=f"the file is truncated: its last line '{summary.last_line[:40]}' is cut in the middle")
-        raw = self.settings.get("raw", {})
+        raw = self.settings.raw
         if "prusaslicer_config" in raw and raw["prusaslicer_config"].strip() != "end":
             return RuleResult(name="gcode.complete", severity="hold", measured=summary.last_line[:40], expected=expected,
                               passed=False, sentence="the file is truncated: PrusaSlicer's config block at the end is missing")

@@ -934,7 +934,7 @@ def _numbers(text: str) -> list[float]:
     return [float(x) for x in re.findall(r"[-+]?\d*\.?\d+", text)]
 
 
-def read_settings(path: str | os.PathLike) -> dict:
+def read_settings(path: str | os.PathLike) -> "GcodeSettings":
     """The slicer settings a G-code states about itself, from its head and tail only.
 
     PrusaSlicer (and its forks) write `; key = value` lines in a config block at the end and
@@ -945,15 +945,9 @@ def read_settings(path: str | os.PathLike) -> dict:
 
     Returns
     -------
-    dict
-        Normalised keys (absent when the file does not say): slicer, layer_height_mm,
-        first_layer_height_mm, nozzle_diameter_mm, extrusion_width_mm (the perimeter width
-        when known, mm), external_perimeter_width_mm, printer_model, flavor, machine_name,
-        bed_temperature_c, first_layer_bed_temperature_c, temperature_c,
-        first_layer_temperature_c, bed_shape (list of [x, y] points), max_print_height_mm,
-        support_material (bool) ; plus "raw": every key/value found, as strings, and
-        "settings_source": a short origin per normalised key, e.g.
-        {"layer_height_mm": "; layer_height = 0.2"}.
+    GcodeSettings
+        The values the file states (None where it does not), with `raw` (every key/value
+        found, as strings) and `sources` (the header line of each value).
 
     Raises
     ------
@@ -1064,8 +1058,9 @@ def read_settings(path: str | os.PathLike) -> dict:
         put("max_print_height_mm", _first_number(raw["max_print_height"]), "max_print_height")
     if raw.get("support_material") in ("0", "1"):
         out["support_material"] = raw["support_material"] == "1"
-    out["settings_source"] = src
-    return out
+    from gatekeeper.gcode.settings import GcodeSettings
+
+    return GcodeSettings(sources=src, **out)
 
 
 def _width_value(text: str, nozzle: float | None) -> float | None:
