@@ -13,6 +13,7 @@ from gatekeeper.gcode import synth
 from gatekeeper.errors import ResolutionError
 from gatekeeper.gcode.analysis import analyze_gcode, compare_with_model
 from gatekeeper.gcode.parse import read_settings
+from gatekeeper.gcode.settings import GcodeSettings
 from gatekeeper.gcode.source import ToolpathSource, even_odd_mask
 from gatekeeper.judge import JudgeOptions, decide, judge_job
 from gatekeeper.profile import gcode_level, resolve_resolution
@@ -220,14 +221,14 @@ def test_the_header_feeds_resolve_resolution(sliced):
 
 
 def test_a_user_overlap_must_fit_the_headers_layer_height(base):
-    header = {"layer_height_mm": 0.2, "extrusion_width_mm": 0.45,
-              "settings_source": {"layer_height_mm": "; layer_height = 0.2"}}
+    header = GcodeSettings(layer_height_mm=0.2, extrusion_width_mm=0.45,
+                           sources={"layer_height_mm": "; layer_height = 0.2"})
     r = resolve_resolution(cli={"layer_height_mm": 0.3}, gcode=gcode_level(header))
     assert r.layer_height_mm == 0.2 and r.overlap_mm == pytest.approx(0.1)  # the default, from the header's height
     with pytest.raises(ResolutionError, match=r"overlap 0.25 mm \(from cli\).*layer height 0.2 mm \(from gcode"):
         resolve_resolution(cli={"layer_height_mm": 0.3, "overlap_mm": 0.25}, gcode=gcode_level(header))
-    r = resolve_resolution(gcode=gcode_level({"nozzle_diameter_mm": 0.6,
-                                              "settings_source": {"nozzle_diameter_mm": "; nozzle_diameter = 0.6"}}))
+    r = resolve_resolution(gcode=gcode_level(GcodeSettings(nozzle_diameter_mm=0.6,
+                                                           sources={"nozzle_diameter_mm": "; nozzle_diameter = 0.6"})))
     assert r.xy_mm == 0.6 and r.sources["xy_mm"].startswith("gcode (; nozzle_diameter = 0.6")
 
 
