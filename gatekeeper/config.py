@@ -35,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, Valida
 from gatekeeper.errors import ConfigError
 from gatekeeper.profile_selection import AUTO
 from gatekeeper.toml_lines import key_lines, line_of
+from gatekeeper.port_defaults import BAUD, COMMAND_TIMEOUT_S, is_sim_port
 
 __all__ = [
     "DaemonConfig",
@@ -50,7 +51,6 @@ __all__ = [
     "config_from_text",
 ]
 
-SIM_PORT_PREFIX = "sim://"
 Units = Literal["mm", "m", "inch", "cm"]  # what one unit of a model file is (models.load.UNITS_MM)
 UpAxis = Literal["x", "y", "z"]
 
@@ -72,12 +72,12 @@ class PrinterSettings(_Strict):
     """The one printer this daemon instance drives (one instance per printer: gatekeeper@.service)."""
 
     port: str | None = None  # a device (/dev/ttyACM0), a pyserial URL, or sim://NAME for the simulator
-    baud: StrictInt = Field(115200, ge=MIN_BAUD, le=MAX_BAUD)
+    baud: StrictInt = Field(BAUD, ge=MIN_BAUD, le=MAX_BAUD)
     name: str = "printer"
     machine_type: str | None = None  # when set, the printer's M115 MACHINE_TYPE must match it
     release: Literal["auto", "stream", "sd", "handoff"] = "auto"  # auto: stream with G-code, handoff without
     require_clear: StrictBool = True  # after a print the printer waits for `gatekeeper printer clear`
-    timeout_s: float = Field(30.0, gt=0, le=MAX_WAIT_S)  # per-command timeout of the link
+    timeout_s: float = Field(COMMAND_TIMEOUT_S, gt=0, le=MAX_WAIT_S)  # per-command timeout of the link
     reconnect_s: float = Field(5.0, gt=0, le=MAX_WAIT_S)  # wait between attempts to reopen a lost port
     sd_poll_s: float = Field(5.0, gt=0, le=MAX_WAIT_S)  # M27 polling interval while an SD print runs
 
@@ -188,7 +188,7 @@ class DaemonConfig(_Strict):
 
     @property
     def uses_simulator(self) -> bool:
-        return bool(self.printer.port) and self.printer.port.startswith(SIM_PORT_PREFIX)
+        return is_sim_port(self.printer.port)
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> DaemonConfig:

@@ -11,7 +11,8 @@ their bounds and the higher severity. A rule file beside a job (``<stem>.rules.t
 the same way on top of the configured rules, so it can only tighten them; an attempt to
 loosen one is ignored and named in the verdict's warnings.
 
-Vocabulary (../shared/TOPOLOGY.md): a *hole* is H1 of one layer component (the paper's
+What each check measures, and its sentences, is in gatekeeper.rule_checks (one function per
+check). Vocabulary (docs/topology.md): a *hole* is H1 of one layer component (the paper's
 "tunnels per component"); a *cycle* is an independent loop of the Mapper graph.
 """
 
@@ -27,8 +28,10 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gatekeeper.errors import RulesError
+from gatekeeper.rule_checks import MEASURES, expectation
+from gatekeeper.rule_checks import measure as measure_rule
 from gatekeeper.toml_lines import key_lines, line_of
-from gatekeeper.results import AnalysisReport, ComponentInfo, GraphSummary, RuleResult, Verdict
+from gatekeeper.results import AnalysisReport, RuleResult, Verdict
 
 __all__ = [
     "CHECKS",
@@ -188,6 +191,10 @@ CHECKS: dict[str, type[_Spec]] = {
     "build_volume": BuildVolumeSpec,
     "min_hole_size": MinHoleSpec,
 }
+
+
+if set(CHECKS) != set(MEASURES):  # a check needs a spec (rule files) and a measure (rule_checks)
+    raise ImportError(f"rules.CHECKS and rule_checks.MEASURES differ: {sorted(set(CHECKS) ^ set(MEASURES))}")
 
 
 class _Header(BaseModel):
@@ -427,7 +434,7 @@ def _looser(base: Rule, extra: Rule) -> list[str]:
         found.append(f"undetermined = {extra.undetermined} instead of {base.undetermined}")
     if base.lo is not None and (extra.lo is None or extra.lo < base.lo) or \
             base.hi is not None and (extra.hi is None or extra.hi > base.hi):
-        found.append(f"{_expectation(extra)} instead of {_expectation(base)}")
+        found.append(f"{expectation(extra)} instead of {expectation(base)}")
     if base.min_area_mm2 is not None and (extra.min_area_mm2 or 0) < base.min_area_mm2:
         found.append(f"holes of at least {extra.min_area_mm2:.3g} mm^2 instead of {base.min_area_mm2:.3g} mm^2")
     if base.margin_mm is not None and (extra.margin_mm or 0) < base.margin_mm:
@@ -513,227 +520,6 @@ def rules_for_model(model_path: Path, configured: list[Path]) -> RuleSet:
 # ----------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Measure:
-    measured: str | int | float | bool | None
-    passed: bool | None  # None = could not be measured
-    sentence: str
-    supported: bool = False  # a failure that support material already answers (G-code islands)
-
-
-_MAX_LISTED = 3  # islands spelled out one by one in a sentence
-
-
-def _leak_sentence(empty) -> str:
-    """Where inside air first reaches the outside, and how many places and layers leak."""
-    leaks = empty.leaks
-    if not leaks:
-        return "air inside the model reaches the outside air: the print is not watertight"
-    first = min(leaks, key=lambda leak: (leak.layer, leak.y_mm, leak.x_mm))
-    sentence = (f"air inside reaches the outside at layer {first.layer} (z {first.z_mm:.1f} mm) "
-                f"near x {first.x_mm:.1f}, y {first.y_mm:.1f}")
-    layers = sorted({leak.layer for leak in leaks})
-    if len(leaks) > 1:
-        span = f"layer {layers[0]}" if len(layers) == 1 else f"layers {layers[0]}-{layers[-1]}"
-        sentence += f"; the wall is open at {len(leaks)} places in {span}"
-    return sentence
-
-
-def _island_sentences(view: GraphSummary, supported: bool) -> list[str]:
-    """One clause per island (the first _MAX_LISTED), then how many more start in mid-air."""
-    islands = sorted(view.island_nodes, key=lambda i: (i.layer, i.component))
-    below = ", held up by the job's support material" if supported else " with nothing below it to stand on"
-    clauses = [f"a part starts in mid-air at layer {i.layer} (z {i.z_mm:.1f} mm) near x {i.x_mm:.1f}, "
-               f"y {i.y_mm:.1f}{below}" for i in islands[:_MAX_LISTED]]
-    total = max(view.islands, len(islands))
-    if total > len(clauses):
-        if clauses:
-            more = total - len(clauses)
-            clauses.append(f"{more} more part{'s start' if more != 1 else ' starts'} in mid-air")
-        else:
-            clauses.append(f"{total} part{'s' if total != 1 else ''} start{'' if total != 1 else 's'} in mid-air")
-    return clauses
-
-
-def _expectation(rule: Rule) -> str:
-    check = rule.check
-    if check == "watertight":
-        return "watertight"
-    if check == "manifold":
-        return "a closed manifold mesh"
-    if check == "build_volume":
-        return "fits the build volume" + (f" with {rule.margin_mm:g} mm to spare" if rule.margin_mm else "")
-    if check == "min_hole_size":
-        area = rule.min_area_mm2
-        return f"every hole at least {area:.3g} mm^2 (a {2 * math.sqrt(area / math.pi):.3g} mm circle)"
-    lo, hi = rule.lo, rule.hi
-    if lo is not None and hi is not None and lo > hi:
-        return f"impossible (merged rules ask for at least {lo} and at most {hi})"
-    if lo is not None and lo == hi:
-        return f"exactly {lo}"
-    if lo is not None and hi is not None:
-        return f"between {lo} and {hi}"
-    if hi is not None:
-        return f"at most {hi}"
-    return f"at least {lo}"
-
-
-def _within(rule: Rule, value: int) -> bool:
-    return (rule.lo is None or value >= rule.lo) and (rule.hi is None or value <= rule.hi)
-
-
-def _graph(report: AnalysisReport, rule: Rule) -> tuple[GraphSummary, str]:
-    if rule.view == "shell" or report.solid is None:
-        label = "filled shell" if rule.view == "shell" else "filled shell (no solid view in this report)"
-        return report.filled, label
-    return report.solid, "printed solid"
-
-
-def _layer_selection(report: AnalysisReport, rule: Rule) -> tuple[list[int], str]:
-    """Layer indices a z range selects (layer centre inside [lo, hi] mm), and their description."""
-    dz = report.resolution.layer_height_mm
-    if rule.layers is not None:
-        first, last = rule.layers
-        chosen = [i for i in range(report.layers) if first <= i <= last]
-        where = f"layers {first}-{last}"
-    elif rule.z_mm is not None:
-        lo, hi = rule.z_mm
-        eps = 1e-9 * max(1.0, hi)
-        chosen = [i for i in range(report.layers) if lo - eps <= (i + 0.5) * dz <= hi + eps]
-        where = f"z {lo:g}-{hi:g} mm"
-    else:
-        chosen = list(range(report.layers))
-        where = ""
-    return chosen, where
-
-
-def _layer_components(graph: GraphSummary) -> dict[int, list[ComponentInfo]]:
-    return {layer.index: layer.components for layer in graph.layers}
-
-
-def _span(values: list[int]) -> int | str:
-    lo, hi = min(values), max(values)
-    return lo if lo == hi else f"{lo}-{hi}"
-
-
-def _no_layers(graph: GraphSummary, report: AnalysisReport) -> bool:
-    return not graph.layers and graph.nodes > 0
-
-
-def _measure(report: AnalysisReport, rule: Rule) -> _Measure:
-    check = rule.check
-    expected = _expectation(rule)
-    if check == "watertight":
-        tight = report.empty.watertight
-        if tight is None:
-            return _Measure(None, None, "watertightness could not be decided: a bare point cloud has no inside, "
-                            "no air is enclosed, and its walls are only a cell or two thick at this resolution")
-        if tight:
-            return _Measure(True, True, "The print is watertight: no inside air reaches the outside air.")
-        return _Measure(False, False, _leak_sentence(report.empty))
-    if check == "manifold":
-        ref = report.reference
-        if not ref.applicable or ref.manifold is None:
-            return _Measure(None, None, f"The mesh check does not apply ({ref.status}): there is no mesh to test.")
-        if ref.manifold:
-            genus = f", genus {ref.genus}" if ref.genus is not None else ""
-            return _Measure(True, True, f"{ref.engine} finds a closed manifold mesh{genus}.")
-        return _Measure(False, False, f"{ref.engine} rejects the mesh: {ref.status}.")
-    if check == "enclosed_voids":
-        voids = report.empty.enclosed_voids
-        ok = _within(rule, voids)
-        sentence = (f"{voids} sealed cavit{'y' if voids == 1 else 'ies'} inside the part (air enclosed by the print "
-                    "but outside the model; resin would be trapped there)")
-        return _Measure(voids, ok, sentence + ("" if ok or rule.hi == 0 else f" (expected {expected})"))
-    if check == "build_volume":
-        volume = report.resolution.build_volume_mm
-        (x0, y0, z0), (x1, y1, z1) = report.model.bounds_mm
-        size = [x1 - x0, y1 - y0, z1 - z0]
-        measured = " x ".join(f"{s:.1f}" for s in size) + " mm"
-        if not volume:
-            return _Measure(measured, None, "No build volume is known (no profile, printer or CLI value).")
-        margin = rule.margin_mm or 0.0
-        too_big = [axis for axis, s, v in zip("xyz", size, volume) if s + 2 * margin * (axis != "z") > v + 1e-9]
-        vol = " x ".join(f"{v:g}" for v in volume) + " mm"
-        if too_big:
-            return _Measure(measured, False, f"The model ({measured}) does not fit the build volume ({vol}) "
-                            f"along {', '.join(too_big)}.")
-        return _Measure(measured, True, f"The model ({measured}) fits the build volume ({vol}).")
-
-    graph, view = _graph(report, rule)
-    if check == "bodies":
-        ok = _within(rule, graph.bodies)
-        return _Measure(graph.bodies, ok, f"The {view} has {graph.bodies} separate bod{'y' if graph.bodies == 1 else 'ies'} "
-                        f"(expected {expected}).")
-    if check == "cycles":
-        ok = _within(rule, graph.cycles)
-        return _Measure(graph.cycles, ok, f"The Mapper graph of the {view} has {graph.cycles} cycle(s), "
-                        f"places where the part splits and rejoins (expected {expected}).")
-    if check == "islands":
-        ok = _within(rule, graph.islands)
-        if ok:
-            return _Measure(graph.islands, ok, f"The {view} has {graph.islands} island(s) starting in mid-air "
-                            f"(expected {expected}).")
-        # G-code jobs know whether support material lies below each island
-        supported = bool(graph.island_nodes) and all(i.supported is True for i in graph.island_nodes)
-        sentence = "; ".join(_island_sentences(graph, supported))
-        return _Measure(graph.islands, ok, sentence + ("" if rule.hi == 0 else f" (expected {expected})"),
-                        supported=supported)
-
-    # per-layer checks
-    if _no_layers(graph, report):
-        return _Measure(None, None, f"The report holds no per-layer components of the {view}, so this rule "
-                        "cannot be checked.")
-    chosen, where = _layer_selection(report, rule)
-    within = f" in {where}" if where else ""  # "" = the whole model
-    per_layer = _layer_components(graph)
-    dz = report.resolution.layer_height_mm
-    if check == "components_per_layer":
-        if not chosen:
-            return _Measure(None, False, f"No layer of the model lies{within}.")
-        counts = [len(per_layer.get(i, [])) for i in chosen]
-        bad = [(i, c) for i, c in zip(chosen, counts) if not _within(rule, c)]
-        if bad:
-            i, c = bad[0]
-            return _Measure(_span(counts), False, f"Layer {i} (z {i * dz:.2f} mm) of the {view} has {c} component(s), "
-                            f"expected {expected}; {len(bad)} of {len(chosen)} layers{within} fail.")
-        return _Measure(_span(counts), True, f"Every layer{within} of the {view} has {expected} component(s).")
-    comps = []  # (layer, component)
-    for i in chosen:
-        layer_comps = per_layer.get(i, [])
-        if rule.component == "largest" and layer_comps:
-            layer_comps = [max(layer_comps, key=lambda c: c.cells)]
-        comps += [(i, c) for c in layer_comps]
-    if check == "holes_per_component":
-        if not comps:
-            return _Measure(None, False, f"The {view} has no component{within}.")
-        holes = [c.holes for _, c in comps]
-        bad = [(i, c) for i, c in comps if not _within(rule, c.holes)]
-        which = "the largest component of each layer" if rule.component == "largest" else "every component"
-        if bad:
-            i, c = bad[0]
-            return _Measure(_span(holes), False, f"Component {c.id} of layer {i} (z {i * dz:.2f} mm) in the {view} has "
-                            f"{c.holes} hole(s), expected {expected}; {len(bad)} of {len(comps)} components{within} "
-                            "fail.")
-        return _Measure(_span(holes), True, f"{which.capitalize()}{within} of the {view} has {expected} hole(s).")
-    if check == "min_hole_size":
-        with_holes = [(i, c) for i, c in comps if c.holes > 0]
-        if any(c.hole_sizes is None for _, c in with_holes):
-            return _Measure(None, None, "Hole sizes were not measured (run the analysis with persistence).")
-        sizes = [(h.area_mm2, i, h) for i, c in with_holes for h in c.hole_sizes]
-        if not sizes:
-            return _Measure(None, True, f"The {view} has no hole{within}.")
-        area, i, hole = min(sizes, key=lambda s: s[0])
-        small = [s for s in sizes if s[0] < rule.min_area_mm2]
-        if small:
-            return _Measure(round(area, 4), False, f"A hole of {area:.3g} mm^2 in layer {i} (z {i * dz:.2f} mm) at "
-                            f"x {hole.centroid_mm[0]:.1f}, y {hole.centroid_mm[1]:.1f} mm is smaller than "
-                            f"{rule.min_area_mm2:.3g} mm^2; {len(small)} of {len(sizes)} holes are.")
-        return _Measure(round(area, 4), True, f"The smallest hole{within} is {area:.3g} mm^2, at least "
-                        f"{rule.min_area_mm2:.3g} mm^2.")
-    raise AssertionError(f"unhandled check {check}")  # CHECKS and _measure are kept in step
-
-
 def evaluate(report: AnalysisReport, rule_set: RuleSet, *, supports: bool = False) -> Verdict:
     """Judge a report against a rule set.
 
@@ -755,7 +541,7 @@ def evaluate(report: AnalysisReport, rule_set: RuleSet, *, supports: bool = Fals
     reasons: list[str] = []
     warnings: list[str] = list(rule_set.notes)
     for rule in rule_set.rules:
-        measure = _measure(report, rule)
+        measure = measure_rule(report, rule)
         severity = rule.effective_severity(supports or measure.supported)
         if measure.passed is None:
             passed = rule.undetermined == "pass"
@@ -766,7 +552,7 @@ def evaluate(report: AnalysisReport, rule_set: RuleSet, *, supports: bool = Fals
         if not passed and supports and not measure.supported and severity != rule.severity:
             sentence += " (printed with supports)"  # the user's --supports is what lowered it
         results.append(RuleResult(name=rule.name, severity=severity, measured=measure.measured,
-                                  expected=_expectation(rule), passed=passed, sentence=sentence,
+                                  expected=expectation(rule), passed=passed, sentence=sentence,
                                   origins=list(rule.origins)))
         if not passed:
             (reasons if severity == "hold" else warnings).append(f"{rule.name}: {sentence}")

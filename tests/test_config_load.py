@@ -115,3 +115,24 @@ def test_the_shipped_example_config_is_valid():
     config = load_config(example)
     assert config.printer.port.startswith("/dev/serial/by-id/")
     assert str(config.queue) == "/var/lib/gatekeeper/queue" and config.printer.release == "auto"
+
+
+def test_the_cli_and_the_daemon_wait_for_the_printer_alike():
+    """One set of port defaults (gatekeeper.port_defaults) for `gatekeeper printer` and the daemon."""
+    import argparse
+    import inspect
+
+    from gatekeeper import port_defaults
+    from gatekeeper.commands.printer import _port_arguments
+    from gatekeeper.config import PrinterSettings
+    from gatekeeper.printer.link import PrinterLink
+
+    parser = argparse.ArgumentParser()
+    _port_arguments(parser)
+    cli = parser.parse_args(["--port", "sim://x"])
+    daemon = PrinterSettings()
+    link = inspect.signature(PrinterLink.open).parameters
+    assert cli.timeout == daemon.timeout_s == link["timeout_s"].default == port_defaults.COMMAND_TIMEOUT_S
+    assert cli.baud == daemon.baud == link["baud"].default == port_defaults.BAUD
+    assert cli.connect_timeout == link["boot_timeout_s"].default == port_defaults.CONNECT_TIMEOUT_S
+    assert port_defaults.is_sim_port("sim://x") and not port_defaults.is_sim_port("/dev/ttyACM0")

@@ -13,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from gatekeeper.port_defaults import SIM_PORT_PREFIX
+
 __all__ = ["add_arguments", "run", "run_demo"]
 
 
@@ -38,7 +40,7 @@ def run_demo(folder: Path, *, quiet: bool = False, printer_name: str = "demo"):
     write_samples(root / "incoming")
     config = DaemonConfig(
         queue=root,
-        printer=PrinterSettings(port=f"sim://{printer_name}", name="simulated printer"),
+        printer=PrinterSettings(port=SIM_PORT_PREFIX + printer_name, name="simulated printer"),
         # coarse cells: the sample parts are a few cm, so the demo judges them in a fraction of a second
         resolution=ResolutionSettings(layer_height_mm=0.5, xy_mm=0.5),
         watch=WatchSettings(settle_s=0.0, pairing_wait_s=1.0, poll_s=0.05),

@@ -18,6 +18,8 @@ import sys
 from gatekeeper.commands.progress import ProgressBar
 from gatekeeper.errors import GatekeeperError
 
+from gatekeeper.port_defaults import BAUD, COMMAND_TIMEOUT_S, CONNECT_TIMEOUT_S
+
 EXIT_OK, EXIT_FAILED, EXIT_ERROR = 0, 1, 2
 
 
@@ -42,11 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _port_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, metavar="PORT",
                         help="serial device (prefer /dev/serial/by-id/...) or pyserial URL (sim://NAME)")
-    parser.add_argument("--baud", type=int, default=115200, metavar="N", help="baud rate (default 115200)")
-    parser.add_argument("--timeout", type=float, default=10.0, metavar="S",
-                        help="seconds an ok may take before the link asks where the printer is (default 10)")
-    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                        help="seconds to wait for the board to boot and answer after opening (default 10)")
+    parser.add_argument("--baud", type=int, default=BAUD, metavar="N", help=f"baud rate (default {BAUD})")
+    parser.add_argument("--timeout", type=float, default=COMMAND_TIMEOUT_S, metavar="S",
+                        help="seconds an ok may take before the link asks where the printer is "
+                             f"(default {COMMAND_TIMEOUT_S:g}, as the daemon)")
+    parser.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
+                        help=f"seconds to wait for the board to boot and answer after opening (default {CONNECT_TIMEOUT_S:g})")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,11 +13,12 @@ import sys
 import threading
 
 from gatekeeper.errors import GatekeeperError
+from gatekeeper.port_defaults import BAUD
 from gatekeeper.printer.sim.faults import FaultPlan
 from gatekeeper.printer.sim.identities import IDENTITIES
 
 # A pty has no line speed; the simulator holds each byte for the UART's time at this rate.
-DEFAULT_BAUD = 115200
+DEFAULT_BAUD = BAUD
 # Per received line, on top of its transfer time: the firmware's parse and plan (a model
 # parameter, not a measurement of any board).
 DEFAULT_LINE_MS = 0.5

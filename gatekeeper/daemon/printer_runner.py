@@ -25,6 +25,7 @@ from typing import Callable
 from gatekeeper.config import PrinterSettings
 from gatekeeper.daemon.queue import JobRecord, Queue, StateConflict
 from gatekeeper.errors import GatekeeperError, GcodeError, PrinterError
+from gatekeeper.port_defaults import is_sim_port
 
 __all__ = ["PrinterRunner"]
 
@@ -158,7 +159,7 @@ class PrinterRunner(threading.Thread):
         from gatekeeper.printer.link import PrinterLink
         from gatekeeper.printer.query import query_printer
 
-        if self.settings.port.startswith("sim://"):
+        if is_sim_port(self.settings.port):
             import gatekeeper.printer.simulator  # noqa: F401 - registers the sim:// URL handler
         try:
             self.link = PrinterLink.open(self.settings.port, baud=self.settings.baud, timeout_s=self.settings.timeout_s)

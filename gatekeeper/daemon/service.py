@@ -30,7 +30,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gatekeeper.config import SIM_PORT_PREFIX, DaemonConfig
+from gatekeeper.config import DaemonConfig
+from gatekeeper.port_defaults import DEFAULT_SIM_PORT, SIM_PORT_PREFIX
 from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
 from gatekeeper.daemon.printer_runner import PrinterRunner
@@ -70,7 +71,7 @@ def no_port_message() -> str:
 def normalise_port(port: str) -> str:
     """``sim://`` alone names the default simulated printer."""
     if port.rstrip("/") == SIM_PORT_PREFIX.rstrip("/"):
-        return SIM_PORT_PREFIX + "gatekeeper"
+        return DEFAULT_SIM_PORT
     return port
 
 

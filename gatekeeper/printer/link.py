@@ -34,6 +34,7 @@ from gatekeeper.printer.link_errors import (PrinterDisconnected, PrinterHalted, 
 from gatekeeper.printer.port import PortLock, by_id_hint, open_serial
 from gatekeeper.printer.protocol import Action, Error, KlipperError, Ok, Resend, Start
 from gatekeeper.printer.streaming import LONG_COMMANDS, StreamEngine
+from gatekeeper.port_defaults import BAUD, COMMAND_TIMEOUT_S, CONNECT_TIMEOUT_S, LONG_COMMAND_TIMEOUT_S
 
 __all__ = [
     "PrinterLink",
@@ -95,8 +96,9 @@ class PrinterLink(StreamEngine):
     # -- opening and closing ----------------------------------------------------------------
 
     @classmethod
-    def open(cls, port: str, *, baud: int = 115200, timeout_s: float = 10.0, long_timeout_s: float = 1800.0,
-             firmware: str | None = None, boot_timeout_s: float = 10.0, quiet_s: float = 1.0,
+    def open(cls, port: str, *, baud: int = BAUD, timeout_s: float = COMMAND_TIMEOUT_S,
+             long_timeout_s: float = LONG_COMMAND_TIMEOUT_S, firmware: str | None = None,
+             boot_timeout_s: float = CONNECT_TIMEOUT_S, quiet_s: float = 1.0,
              max_resends: int = 10, ok_after_resend: bool | None = None, busy_extend_s: float = 5.0) -> "PrinterLink":
         """Open, lock and synchronise with a printer.
 
