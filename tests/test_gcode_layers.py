@@ -212,3 +212,20 @@ def test_bead_widths_from_the_extruded_volume(tmp_path):
     rows[:, 5] = [np.nan, 0.5]  # the second has ;WIDTH:
     rows[:, 7] = 0.45 * 0.2 / assumed.mm3_per_e
     assert assumed.widths(rows, np.zeros(2, np.int64), pl).tolist() == pytest.approx([0.45, 0.5])
+
+
+def test_ultigcode_ends_with_curas_marker_not_an_end_sequence(tmp_path):
+    """Cura's UltiGCode leaves the end of the print to the Ultimaker firmware: no M104 S0 / M84."""
+    from gatekeeper.gcode.checks import check_gcode
+
+    body = [";FLAVOR:UltiGCode", ";Layer height: 0.2", ";LAYER:0", "G1 Z0.2", "G1 X10 Y10 E1", "G10", "M107"]
+    whole = tmp_path / "um2.gcode"
+    whole.write_text("\n".join(body + ["M82 ;absolute extrusion mode", ";End of Gcode"]) + "\n")
+    from gatekeeper.profile import load_profile
+
+    um2 = load_profile("ultimaker2")
+    done = {r.name: r for r in check_gcode(whole, profile=um2)}["gcode.complete"]
+    assert done.passed, done.sentence
+    cut = tmp_path / "um2-cut.gcode"
+    cut.write_text("\n".join(body) + "\n")
+    assert not {r.name: r for r in check_gcode(cut, profile=um2)}["gcode.complete"].passed

@@ -312,6 +312,11 @@ class GcodeChecker:
         if "prusaslicer_config" in raw and raw["prusaslicer_config"].strip() != "end":
             return RuleResult(name="gcode.complete", severity="hold", measured=summary.last_line[:40], expected=expected,
                               passed=False, sentence="the file is truncated: PrusaSlicer's config block at the end is missing")
+        if str(self.settings.get("flavor", "")).strip().lower() == "ultigcode" \
+                and summary.last_line.strip().lower() == ";end of gcode":
+            # Ultimaker's firmware cools down and parks by itself: Cura's UltiGCode ends with its marker
+            return RuleResult(name="gcode.complete", severity="hold", measured="complete", expected=expected, passed=True,
+                              sentence="the file is complete (UltiGCode: Cura's ;End of Gcode, the printer ends the print)")
         after = [c for c in commands if c.line > self.last_move_line]
         ended = any(c.code in _END_CODES or (c.code in ("M104", "M140", "M109") and c.param("S") == 0) for c in after)
         if not ended:
