@@ -229,3 +229,29 @@ def test_ultigcode_ends_with_curas_marker_not_an_end_sequence(tmp_path):
     cut = tmp_path / "um2-cut.gcode"
     cut.write_text("\n".join(body) + "\n")
     assert not {r.name: r for r in check_gcode(cut, profile=um2)}["gcode.complete"].passed
+
+
+def test_a_speck_in_mid_air_is_noted_a_block_is_held(tmp_path):
+    """A few cells of extrusion starting in mid-air (a feature too thin for the layers below) is
+    a speck; a 3 mm block starting in mid-air is a part that falls."""
+    zs = [0.2 * (k + 1) for k in range(20)]
+    text = _layers_file(zs, [0.2] * 20, tmp_path).read_text()
+    for name, (x1, y1), held in (("speck", (100.5, 100.0), False), ("block", (103.0, 103.0), True)):
+        extra = [";TYPE:Solid infill", "G1 X100 Y100 F7800"]
+        y = 100.0
+        while y <= y1 + 1e-9:
+            extra += [f"G1 X100 Y{y:.2f} F7800", f"G1 X{x1:g} Y{y:.2f} E0.1"]
+            y += 0.4
+        # the extra piece floats 2 mm outside the square, from layer 10 up
+        lines, layer = [], -1
+        for line in text.splitlines():
+            lines.append(line)
+            if line.startswith(";LAYER_CHANGE"):
+                layer += 1
+            if line.startswith("G1 Z") and layer >= 10:
+                lines += [ln.replace("X100", "X112").replace(f"X{x1:g}", f"X{x1 + 12:g}") for ln in extra]
+        path = tmp_path / f"{name}.gcode"
+        path.write_text("\n".join(lines) + "\n")
+        rep = judge_job(None, path, JudgeOptions()).report
+        assert (rep.verdict.decision == "hold") is held, rep.verdict.reasons
+        assert held or any("speck" in n for n in rep.model.notes)

@@ -39,3 +39,12 @@ def test_a_loop_cut_by_the_next_layer_is_closed_by_its_chord():
     m = np.delete(moves[0], np.arange(750, 900), axis=0)  # layer 0: the third circle stops half way
     loops, n_open = _outer_loops([m], tol_mm=0.05)
     assert n_open == 1 and len(loops[0]) == 3 and len(loops[1]) == 3
+
+
+def test_a_wall_that_passes_near_its_start_closes_only_where_its_extrusion_stops():
+    # a square whose second side dents inwards to within 0.03 mm of the start, then goes on
+    pts = np.array([[0, 0], [10, 0], [10, 4], [0.03, 4.0], [0.03, 0.03], [0.06, 4.1], [10, 4.2], [10, 10], [0, 10], [0, 0.0]])
+    rows = np.column_stack([pts[:-1], pts[1:], np.zeros(len(pts) - 1), np.ones(len(pts) - 1), np.ones(len(pts) - 1)])
+    travel = np.array([[0, 0, 5, 5, 0, 0, 1.0]])  # then the nozzle leaves
+    loops, n_open = _outer_loops([np.concatenate([rows, travel])], tol_mm=0.05)
+    assert n_open == 0 and len(loops[0]) == 1 and len(loops[0][0]) == len(pts)

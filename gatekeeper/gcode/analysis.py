@@ -43,6 +43,7 @@ from gatekeeper.results import (
 __all__ = ["analyze_gcode", "compare_with_model", "CrossCheck", "SUPPORT_REACH_LAYERS"]
 
 SUPPORT_REACH_LAYERS = 3  # support this many layers below an island (the contact gap) still holds it up
+SPECK_CELLS = 8  # an island of at most this many cells (1.6 mm² at 0.45 mm) is a speck, not a part
 MAX_PREVIEW_POINTS = 200_000  # toolpath points kept as the outcome's "model" vertices (for reports)
 
 
@@ -126,12 +127,17 @@ def analyze_gcode(
                             progress=progress, workers=choose_workers(workers, grid))
     t_analysis = time.perf_counter() - t_topo
 
-    filled = _mark_supported(topology.filled, source, grid)
-    solid = _mark_supported(topology.solid, source, grid) if topology.solid is not None else None
+    specks: list[int] = []
+    filled = _mark_supported(_drop_specks(topology.filled, grid, []), source, grid)
+    solid = _mark_supported(_drop_specks(topology.solid, grid, specks), source, grid) if topology.solid is not None else None
     empty = topology.empty.model_copy(update={"inside_method": "toolpaths" if inside is not None else "point-cloud"})
     reference = ReferenceCheck(engine="toolpaths", applicable=False,
                                status="not applicable: G-code has no mesh to check")
     notes = _notes(settings, source, parser)
+    if specks:
+        notes.append(f"{len(specks)} speck(s) of at most {SPECK_CELLS} cells start in mid-air (layer "
+                     f"{', '.join(str(k) for k in specks[:5])}{', ...' if len(specks) > 5 else ''}): a few bead "
+                     "widths of extrusion the slicer left where the layer below is too thin to print; not held")
     fmt = "bgcode" if _is_bgcode(path) else "gcode"
     preview = _preview_points(source)
     model = LoadedModel(path=str(path), format=fmt, vertices=preview, faces=None, notes=notes)
@@ -186,6 +192,28 @@ def _preview_points(source) -> np.ndarray:
     b = source.layers.boundaries_mm
     z = 0.5 * (b[np.minimum(k, len(b) - 2)] + b[np.minimum(k + 1, len(b) - 1)])  # the level's real middle
     return np.column_stack([seg[:, 2], seg[:, 3], z])
+
+
+def _drop_specks(view: GraphSummary, grid, dropped: list[int]) -> GraphSummary:
+    """`view` without the islands of at most SPECK_CELLS cells (their layers appended to `dropped`).
+
+    A slicer leaves such specks where a feature is thinner than a bead in the layers below (a
+    skull's brow, a fillet's tip): they print as a blob hanging from the strands around them,
+    not as a part that falls. A real part starting in mid-air is bigger than a few beads.
+    """
+    if not view.island_nodes:
+        return view
+    keep = []
+    for isl in view.island_nodes:
+        comp = next((c for c in view.layers[isl.layer].components if c.id == isl.component), None) \
+            if isl.layer < len(view.layers) else None
+        if comp is not None and comp.cells <= SPECK_CELLS:
+            dropped.append(isl.layer)
+        else:
+            keep.append(isl)
+    if len(keep) == len(view.island_nodes):
+        return view
+    return view.model_copy(update={"island_nodes": keep, "islands": len(keep)})
 
 
 def _mark_supported(view: GraphSummary, source, grid) -> GraphSummary:

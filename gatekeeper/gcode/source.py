@@ -720,7 +720,8 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
     (extruding or not: a travel inside a loop is a gap in the wall, not the loop's end) until
     the nozzle is back within `tol_mm` of the loop's start, after at least 12 `tol_mm` of
     path; the start may also be where the outer-typed travels leading into it began (a wall
-    whose first stretch lays nothing). A loop still open when an extrusion starts another layer, or at the end, is closed
+    whose first stretch lays nothing). Overhang-only loops are kept under key -1 - layer
+    when the layer has no outer loop, or when they lie outside all of them. A loop still open when an extrusion starts another layer, or at the end, is closed
     by its chord. A path that jumps (its next move starts elsewhere, because moves of other
     types came between) before it met an outer move was an overhang piece of an inner
     perimeter: it is dropped. A layer keeps its loops that hold an outer move; a layer with
@@ -801,7 +802,13 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
             # (w, chain) closes at the start of one of the leading travels
             near_lead = ((x1[w, None] - x0[None, lead:j]) ** 2 + (y1[w, None] - y0[None, lead:j]) ** 2) <= tol2
             at_lead = near_lead.any(axis=1)
-            closes = (cum_len > 12 * tol_mm) & ((((x1[w] - x0[j]) ** 2 + (y1[w] - y0[j]) ** 2) <= tol2) | at_lead)
+            # a loop ends where its extrusion stops (a travel, a wipe, another feature next), so a
+            # wall that passes near its own start (a notch) does not close there
+            nxt = np.arange(j + 2, w_end + 1)
+            goes_on = np.zeros(len(nxt), bool)
+            inside = nxt < n
+            goes_on[inside] = ext[nxt[inside]] & (jump2[nxt[inside]] <= 1e-12)
+            closes = (cum_len > 12 * tol_mm) & ~goes_on & ((((x1[w] - x0[j]) ** 2 + (y1[w] - y0[j]) ** 2) <= tol2) | at_lead)
             a = np.flatnonzero(abandon)
             c = np.flatnonzero(closes)
             a = int(a[0]) if len(a) else None
@@ -823,10 +830,14 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
     loops: dict[int, list[np.ndarray]] = {}
     for k, items in found.items():
         outer_loops = [lp for lp, is_outer in items if is_outer]
+        overhang = [lp for lp, is_outer in items if not is_outer]
         if outer_loops:
             loops[k] = outer_loops
-        else:
-            loops[-1 - k] = [lp for lp, _ in items]  # an overhang-only layer: see boundary_loops
+            # an overhang-only loop outside every outer loop is a contour of its own (a wall that
+            # overhangs all round); one inside them is an overhang piece of an inner perimeter
+            overhang = [lp for lp in overhang if not even_odd_mask(outer_loops, lp[:1, 0], lp[:1, 1])[0, 0]]
+        if overhang:
+            loops[-1 - k] = overhang  # see boundary_loops
     return loops, n_open
 
 
