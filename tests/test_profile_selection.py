@@ -140,8 +140,6 @@ def test_layer_height_gcode_then_config_then_matched_profile_then_generic(tmp_pa
     assert got["profile"] is None  # nothing matched: the generic figures are only the defaults
 
 
-# Machine limits (nozzle, build volume) come from the printer and the profile; what the config
-# and the G-code may say about them is the merge's business (gatekeeper.profile), not tested here.
 def test_nozzle_printer_then_matched_profile_then_generic(tmp_path):
     steps = [(dict(identity="mk3s"), "printer", 0.4),  # M862.1 Q
              (dict(identity="ender3-v2"), "profile creality-ender3-v2", 0.4),  # Marlin has no M862.1
@@ -152,8 +150,9 @@ def test_nozzle_printer_then_matched_profile_then_generic(tmp_path):
         assert got["nozzle_diameter_mm"] == value
 
 
-def test_build_volume_printer_area_then_matched_profile_then_generic(tmp_path):
-    steps = [(dict(identity="marlin-3d-printer"), "printer", [220, 220, 250]),  # M115 area:, no profile
+def test_build_volume_config_then_printer_area_then_matched_profile_then_generic(tmp_path):
+    steps = [(dict(identity="ender3-v2", cli={"build_volume_mm": [100, 100, 100]}, gcode=True), "cli", [100, 100, 100]),
+             (dict(identity="marlin-3d-printer"), "printer", [220, 220, 250]),  # M115 area:, no profile
              (dict(identity="mk4"), "profile prusa-mk4", [250, 210, 220]),  # Buddy reports no area:
              (dict(identity="klipper"), "default", [200, 200, 200])]
     for i, (kwargs, origin, value) in enumerate(steps):
