@@ -94,7 +94,10 @@ def test_the_same_link_code_works_with_every_identity(sim_pty, identity):
     faults = None if identity == "klipper" else "corrupt:0.02,drop_ok:0.01"
     printer, path = sim_pty(identity, faults=faults, seed=5)
     lines = _program(500)
-    with PrinterLink.open(path, timeout_s=0.05, quiet_s=0.3, busy_extend_s=0.3) as link:
+    # a short timeout makes the lost oks of the faulty lines cheap to recover; Klipper has no fault
+    # here and a timeout is fatal there (no resend), so a loaded machine gets time (CI ran at load 12)
+    timeout_s = 5.0 if identity == "klipper" else 0.05
+    with PrinterLink.open(path, timeout_s=timeout_s, quiet_s=0.3, busy_extend_s=0.3) as link:
         info = query_printer(link)
         result = link.stream(lines, total=len(lines))
     assert link.firmware == info.firmware == identity
