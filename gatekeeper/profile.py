@@ -172,7 +172,7 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
 
 
 def default_overlap_mm(layer_height_mm: float) -> float:
-    """The default slice overlap: min(0.5 mm, half the layer height) (TOPOLOGY.md)."""
+    """The default slice overlap: min(0.5 mm, half the layer height) (docs/topology.md)."""
     return min(0.5, layer_height_mm / 2.0)
 
 

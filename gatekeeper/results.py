@@ -4,7 +4,7 @@
 all read these same objects. Field names are a published schema ("gatekeeper.analysis/1"):
 add fields freely, never rename or remove one.
 
-Vocabulary (../shared/TOPOLOGY.md): a *hole* is H1 of one layer component (the paper's red
+Vocabulary (docs/topology.md): a *hole* is H1 of one layer component (the paper's red
 dot, its "tunnels per component"); a *cycle* is an independent loop of the Mapper graph (the
 body splits and rejoins). Never call either a "tunnel" in a field name.
 

@@ -1,6 +1,6 @@
 """Which cell centres of a layer lie inside a mesh: slice at z, then ray parity in four directions.
 
-The print's watertightness (TOPOLOGY.md) needs "inside" from the mesh itself, not from the
+The print's watertightness (docs/topology.md) needs "inside" from the mesh itself, not from the
 rasterised points. A slice of the mesh at height z is a set of segments; a cell centre is
 inside when a ray from it crosses them an odd number of times. One ray is fragile: a single
 missing triangle opens the slice outline, and every cell beyond the gap along that ray flips.

@@ -1,20 +1,11 @@
 """A mesh as a point source: surface samples of the triangles crossing each slab, on demand.
 
-A mesh's vertices alone leave gaps wherever a triangle is wider than a raster cell, and the
-rasterised wall then leaks where the mesh is sealed (the paper's raw dragon). The paper
-subdivided the model until its points closed; here each slab's crossing triangles are
-sampled so that neighbouring samples are at most xy_step apart in xy and z_step apart in z:
-steep triangles on level lines z = k * z_step, the others on a barycentric grid. Only the
-lines and grid rows inside the slab are made, so a resin-resolution job never holds the
-whole densified model.
-
-Given the layer grid (`layers=`), the z spacing is no longer needed: the rasteriser only uses
-each sample's xy cell and whether it lies in an overlap band, so steep triangles are sampled on
-the layer boundaries (the middle of each band) plus just enough lines between them (and
-edge points where those lines' ends are too far apart), small triangles by one point per
-boundary or none: the dragon at 0.2 / 0.4 / 0.1 mm needs 8.2 M samples instead of 14.9 M.
-On that grid `MeshSource.layer_raster` hands the pipeline each layer's raster straight from
-the samples' cells, without the (k, 3) slab of points.
+A mesh's vertices alone leave gaps wherever a triangle is wider than a raster cell (the
+paper's raw dragon leaks). Each slab's crossing triangles are sampled so that neighbouring
+samples are at most xy_step apart in xy: steep triangles on level lines (or, given the layer
+grid, on the layer boundaries), the others on a barycentric grid; only the slab's part is made.
+Why this is enough, and what it costs, is in docs/topology.md ("Densifying a mesh").
+May import: numpy (the pure analysis core: no printer, no files).
 """
 
 from __future__ import annotations
@@ -78,12 +69,9 @@ class MeshSource:
     layers : (z0_mm, layer_height_mm, overlap_mm) or None
         The layer grid the slabs will come from: pass ``(grid.z0, grid.layer_height_mm,
         grid.overlap_mm)`` of the LayerGrid the analysis uses (0 < overlap < layer height;
-        z_step_mm must be <= overlap / 2). The samples are then placed for that grid's slabs
-        and bands rather than z_step apart: far fewer on steep triangles (the dragon at
-        0.2 / 0.4 / 0.1: about half the samples), with the guarantees of `points_in`. Queries
-        may still be any z range (the points are fixed, and exactly those in the range are
-        returned), but the band and xy guarantees hold for that grid's slabs and bands. None:
-        the z_step sampling, exactly as before layers existed.
+        z_step_mm must be <= overlap / 2): samples placed for that grid's slabs and bands
+        (about half as many on steep triangles), with the guarantees of `points_in`. Any z
+        range may still be queried. None: samples z_step apart.
 
     Attributes
     ----------
@@ -275,22 +263,9 @@ class MeshSource:
 
         Notes
         -----
-        With layers, a steep triangle's points make the bound of `points_in` as follows.
-        Lines gap = dz / m apart in z are gap / g <= s apart in xy. Follow a point p of the
-        triangle in a slab along the triangle's steepest path, up or down: it meets a line or
-        an edge within reach = max(gap / 2, face) / g in xy, where face = min(o / 2, gap) is
-        the most the slab's floor lies below its lowest line (its ceiling above its highest):
-        between two lines take the shorter way, next to a face the way into the slab. So the
-        points of each line are placed min(2 (s - reach), s) apart (every point of the line within
-        s - reach of one; and never more than s apart, because the raster needs more than
-        nearness: a wall along cell edges sampled up to 2 s = r apart let rounding skip a cell,
-        and a 20 mm box leaked at 1 mm cells), and an edge whose lines' ends leave a point of it further than that
-        from a sample of the slab gets points s - reach apart of its own: an edge of xy length
-        L and rise h meets consecutive lines L gap / h apart, so a point met on it between two
-        lines is within (gap / g + L gap / h) / 2 of p's nearest line end, and next to a face
-        within face L / h. Either way p has a sample of the slab within s; reach <= s / 2 by
-        the choice of m and g >= o / s. The edge points are fixed (n equal divisions of the
-        whole edge), so slabs share them like everything else.
+        With layers, the points of each line are placed min(2 (s - reach), s) apart and an edge
+        whose lines' ends leave a gap gets points of its own, so every point of the triangle in
+        a slab has a sample within s = xy_step (the proof: docs/topology.md, "Densifying a mesh").
         """
         z0, z1, z2 = cz[:, 0], cz[:, 1], cz[:, 2]
         # First lowest and last highest corner: always two different corners (all equal: 0, 2).
@@ -387,36 +362,14 @@ class MeshSource:
 
         Notes
         -----
-        Every sample is a fixed point of the surface (grid points and global level lines),
-        so a slab's points are exactly the points of a fixed set with z in [z_lo, z_hi).
-        The analysis asks for overlapping slabs in ascending order (each starts an overlap
-        below the previous one's top), so the upper half of each answer is kept (a copy, so
-        the caller may write to what it gets) and the next slab only computes [previous top,
-        z_hi): a third fewer level lines and grid rows at the default overlap of half a layer
-        (the per-triangle work stays). Any other query order computes the whole slab.
-
-        With layers, the slab's points are cut from a chunk of several layers made at once
-        and kept until a query leaves it (the next chunk keeps its part above the query's
-        floor): the per-triangle work of a slab is mostly numpy calls on short arrays, so
-        a few layers at a time cost about what one did. Going up, each chunk is twice as tall
-        as the last, up to about a million points (at most 16 layers), never the whole model;
-        a query elsewhere (a later pass re-reading a layer) makes only its slab.
-
-        With layers, the guarantees are, for the slabs [z0 + i dz - o / 2, z0 + (i + 1) dz + o / 2)
-        and bands [z0 + b dz - o / 2, z0 + b dz + o / 2) of that grid (faces as LayerGrid
-        computes them):
-
-        1. every vertex with z in the slab is returned;
-        2. every band and every slab holds a sample of each triangle reaching it (a corner,
-           or a point of the triangle's cut at a layer boundary);
-        3. every point of a steep or small triangle in a slab has a sample of that slab within
-           xy_step in xy (its z may differ by up to a layer; proofs in `_init_layered` and
-           `_init_levels`). Shallow triangles (|grad z| < o / xy_step) keep the grid of
-           (xy_step, z_step) steps of the source without layers: within xy_step inside the
-           slab, but next to its faces a grid cell may hold the slab's only sample at its far
-           corner (1.05 xy_step is the worst the brute-force tests found);
-        4. the samples are fixed points of the surface, so slabs see exactly the points of a
-           fixed set with z in [z_lo, z_hi), whatever the query order or reuse.
+        Ascending overlapping slabs (the analysis' order) reuse the previous slab's upper half;
+        with layers, slabs are cut from chunks of up to 16 layers made at once. With layers,
+        for that grid's slabs and bands: every vertex in the slab is returned; every band and
+        slab holds a sample of each triangle reaching it; every point of a steep or small
+        triangle has a sample of the slab within xy_step in xy; the samples are fixed points
+        of the surface, so any query order or reuse gives the same multiset. The proofs and
+        the one measured exception (shallow triangles next to a slab face: 1.05 xy_step) are
+        in docs/topology.md ("Densifying a mesh").
         """
         z_lo, z_hi = float(z_lo), float(z_hi)
         tail = self._tail

@@ -3,7 +3,7 @@
 The grid is padded by one cell around and one layer below and above; air is every cell that
 is not filled. Air connects in-layer with 4-connectivity and between layers where the same
 cell is air in both (6-connectivity in the stack). Outside air is the region touching the
-padding; enclosed air is any other region (../shared/TOPOLOGY.md).
+padding; enclosed air is any other region (docs/topology.md).
 
 The stack is streamed: each layer's air is labelled in its crop (local label 1 is the crop's
 margin, which stands for all the layer's air beyond the crop and is always outside air: it

@@ -1,7 +1,7 @@
 """Components and holes of one layer image, by linear-time digital topology.
 
 A layer's components are 8-connected (cells touching at an edge or a corner); the holes of a
-component are the 4-connected background regions it encloses (../shared/TOPOLOGY.md). Holes
+component are the 4-connected background regions it encloses (docs/topology.md). Holes
 are counted from the Euler number under 8-connectivity, read off 2x2 "bit-quads" (Gray
 1971): E = (Q1 - Q3 - 2 QD) / 4 and holes = 1 - E per component. Any two foreground pixels
 inside one 2x2 window are 8-adjacent, so every window belongs to at most one component and a

@@ -3,7 +3,7 @@
 Layer i covers z in [z0 + i*dz, z0 + (i+1)*dz). With overlap o a point within o/2 of a
 layer boundary belongs to both adjacent layers, so layer i reads the slab
 [z0 + i*dz - o/2, z0 + (i+1)*dz + o/2) from its source. A layer's image is the set of xy
-cells (size r) that hold at least one of its points (../shared/TOPOLOGY.md).
+cells (size r) that hold at least one of its points (docs/topology.md).
 
 Images are never the whole grid: each layer is cropped to the bounding box of its filled
 cells plus a one-cell air margin (the margin is what the hole and air kernels need as their

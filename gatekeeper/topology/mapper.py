@@ -1,7 +1,7 @@
 """Mapper graphs of layer components, kept as per-layer columns, and their summaries.
 
 A node is (layer, component); an edge joins components of layers i and i + 1 that share a
-point of the overlap band (../shared/TOPOLOGY.md). The band's points have a cell in both
+point of the overlap band (docs/topology.md). The band's points have a cell in both
 layers' images, so the edges are the distinct pairs of labels read at those cells, each pair
 once (sorted and de-duplicated: a doubled edge would double the cycle rank).
 

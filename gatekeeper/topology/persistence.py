@@ -3,7 +3,7 @@
 The paper computes H1 of each layer component with Ripser on its points. Here the points are
 the component's cell centres (cell size 1): the Vietoris-Rips complex at eps in [sqrt 2, 2) is
 the nerve of closed unit squares, one per cell, so its H0 counts 8-connected components and
-its H1 the 4-connected background regions they enclose (../shared/TOPOLOGY.md). Only pairs of
+its H1 the 4-connected background regions they enclose (docs/topology.md). Only pairs of
 8-neighbours (distance 1 or sqrt 2) are ever needed, so the distance matrix is sparse with
 about 4 entries per cell; a dense one would need ~7 GB for 30,000 cells. Ripser stores
 distances as float32, so the threshold is 1.5 cells, never sqrt 2 exactly.
