@@ -42,7 +42,7 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
         reply = _upload(base, key, "box.stl", _stl(leaky_box()))
         assert reply.status == 201 and reply.headers["Location"].endswith("/api/files/local/box.stl")
         job = wait_long(lambda: (j := _by_name(root, "box")) and j.state == "held" and j, what="the upload judged")
-        assert "leaks" in job.reasons[0]
+        assert job.reasons[0].startswith("watertight: air inside reaches the outside")  # the leaky box is held for its leak
         listed = call(base, "GET", "/api/queue").json()
         row = next(r for r in listed["jobs"] if r["id"] == job.id)
         assert row["state"] == "held" and row["first_reason"] == job.reasons[0]
