@@ -256,7 +256,7 @@ class ToolpathSource:
         _layer_stats(stats, layers, part_layer)
         n = int(layers.end_level[np.unique(np.concatenate([part_layer, support_layer]))].max())
         width = default_width
-        step = 0.5 * min(width, xy_mm)
+        step = min(width, xy_mm) / math.sqrt(2)  # a lattice this fine hits every cell a bead covers whole
         # a loop is closed when the nozzle is back within a quarter line width of its start
         # (PrusaSlicer stops 15 % of the nozzle short: the seam gap)
         outer = np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8))
@@ -588,7 +588,8 @@ def supercover_cells(seg: np.ndarray, origin: np.ndarray, cell_mm: float, nx: in
         seg_ids.append(sid)
         axes.append(np.full(len(sid), axis, np.int8))
     sid, t, axis = np.concatenate(seg_ids), np.concatenate(ts), np.concatenate(axes)
-    order = np.lexsort((t, sid))
+    # one float key orders the crossings by segment, then along it (t in [0, 1] stays below 1)
+    order = np.argsort(sid + np.clip(t, 0.0, 1.0) * 0.999, kind="stable")
     sid, axis = sid[order], axis[order]
     sign = np.sign(d).astype(np.int64)
     step_x = np.where(axis == 0, sign[sid, 0], 0)
