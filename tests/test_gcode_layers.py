@@ -255,3 +255,10 @@ def test_a_speck_in_mid_air_is_noted_a_block_is_held(tmp_path):
         rep = judge_job(None, path, JudgeOptions()).report
         assert (rep.verdict.decision == "hold") is held, rep.verdict.reasons
         assert held or any("speck" in n for n in rep.model.notes)
+
+
+def test_without_a_stated_layer_height_the_typical_step_is_the_nominal():
+    # Cura's UltiGCode header states no layer height: 0.1 mm layers, numbers 38-77 skipped
+    z = [round(0.1 * (k + 1), 3) for k in range(38)] + [8.1, 8.2]
+    pl = from_markers(z, [NAN] * 40, number=list(range(38)) + [78, 79])
+    assert pl.base_mm[38] == pytest.approx(8.0) and pl.first_level[38] == 39

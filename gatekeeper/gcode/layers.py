@@ -123,6 +123,8 @@ def _derived_bases(top: np.ndarray, known: np.ndarray, number: np.ndarray | None
     """
     tol = LAYER_MEET_TOL_MM
     tops, _ = _cluster(top[known], tol) if known.any() else (np.zeros(0), None)
+    if not (nominal and nominal > 0):
+        nominal = _typical_step(top, known, number, tops)
     below = np.searchsorted(tops, np.where(known, top, 0.0) - tol, side="left") - 1
     nearest = np.where(below >= 0, tops[np.maximum(below, 0)], 0.0)
     lowest = below < 0
@@ -147,6 +149,20 @@ def _derived_bases(top: np.ndarray, known: np.ndarray, number: np.ndarray | None
             out[i] = 0.0 if lowest[i] else nearest[i]
         last_z[n] = top[i]
     return out
+
+
+def _typical_step(top: np.ndarray, known: np.ndarray, number: np.ndarray | None, tops: np.ndarray) -> float | None:
+    """The median z step between consecutively numbered layers (or between distinct tops): the
+    nominal layer height of a file whose header does not state it (Cura's UltiGCode header)."""
+    if number is not None and np.isfinite(number).sum() > 1:
+        ok = known & np.isfinite(number)
+        n, z = number[ok], top[ok]
+        consecutive = np.diff(n) == 1
+        steps = np.diff(z)[consecutive]
+    else:
+        steps = np.diff(tops)
+    steps = steps[steps > LAYER_MEET_TOL_MM]
+    return float(np.median(steps)) if len(steps) else None
 
 
 def _strictly_inside(v: np.ndarray, base: np.ndarray, top: np.ndarray, tol: float) -> np.ndarray:
