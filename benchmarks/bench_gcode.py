@@ -203,30 +203,12 @@ def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint
                   f"{'met' if now[2] < PEAK_LIMIT_BYTES else 'NOT met'}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size-mb", type=float, default=20.0)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--gcode", type=Path, action="append", default=None,
-                    help="benchmark this file instead of a generated one (repeatable)")
-    ap.add_argument("--keep", action="store_true", help="keep the generated file")
-    ap.add_argument("--before", default=BEFORE_REF, help="git ref timed as the before (default %(default)s; '' for none)")
-    ap.add_argument("--octoprint", default=None, help="python of a venv with OctoPrint installed")
-    ap.add_argument("--no-whole", action="store_true", help="skip the whole-process comparison")
-    args = ap.parse_args(argv)
-
+def in_process(path: Path, repeat: int) -> None:
+    """The rows timed inside this process on `path` (read, line loop, parsers, toolpaths, analyse, .bgcode)."""
     from gatekeeper.gcode.parse import GcodeParser, read_settings
     from gatekeeper.gcode.source import ToolpathSource
     from gatekeeper.judge import JudgeOptions, judge_job
 
-    tmp = None
-    if args.gcode is None:
-        tmp = tempfile.TemporaryDirectory(prefix="gatekeeper-bench-gcode-")
-        t = time.perf_counter()
-        path = make_gcode(Path(tmp.name) / "typical.gcode", args.size_mb)
-        print(f"generated {path.name}: {os.path.getsize(path) / 1e6:.1f} MB in {time.perf_counter() - t:.1f} s")
-    else:
-        path = args.gcode[0]
     size_mb = os.path.getsize(path) / 1e6
     read_only(path)  # warm the page cache: every row reads from memory, like the baseline
     lines = line_loop(path)
@@ -251,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
             ("naive Python parser", lambda: naive_parse(path)),
             ("parse, positional scan", parse_positions), ("gatekeeper parse", parse),
             ("gatekeeper toolpaths", toolpaths), ("gatekeeper analyse", analyse)]
-    print(f"file: {size_mb:.1f} MB, {lines:,} lines; best of {args.repeat}")
+    print(f"file: {size_mb:.1f} MB, {lines:,} lines; best of {repeat}")
     print(f"{'':24s} {'seconds':>8s} {'MB/s':>8s} {'lines/s':>12s} {'x line loop':>12s}")
     base = None
     extra = {}
@@ -260,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     paired = ("line loop (baseline)", "parse, positional scan", "gatekeeper parse")
     timed: dict[str, tuple[float, object]] = {}
     cpu: dict[str, float] = {}  # process CPU seconds of the same runs: other users' load barely moves them
-    for _ in range(args.repeat):
+    for _ in range(repeat):
         for name, fn in rows:
             if name in paired:
                 t, c = time.perf_counter(), time.process_time()
@@ -273,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         if name in timed:
             seconds, result = timed[name]
         else:
-            seconds, result = _best(fn, args.repeat if name != "gatekeeper analyse" else max(1, args.repeat - 1))
+            seconds, result = _best(fn, repeat if name != "gatekeeper analyse" else max(1, repeat - 1))
         if name.startswith("line loop"):
             base = seconds
         extra[name] = result
@@ -308,6 +290,31 @@ def main(argv: list[str] | None = None) -> int:
     print(f"moves parsed: {extra['gatekeeper parse']:,}; analysis: {rep.layers} layers, "
           f"{rep.model.points:,} toolpath points, watertight {rep.empty.watertight}, verdict {rep.verdict.decision}")
     print(f"analysis split: load+parse {rep.timings_s.load:.2f} s, topology {rep.timings_s.analysis:.2f} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size-mb", type=float, default=20.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--gcode", type=Path, action="append", default=None,
+                    help="benchmark this file instead of a generated one (repeatable)")
+    ap.add_argument("--keep", action="store_true", help="keep the generated file")
+    ap.add_argument("--before", default=BEFORE_REF, help="git ref timed as the before (default %(default)s; '' for none)")
+    ap.add_argument("--octoprint", default=None, help="python of a venv with OctoPrint installed")
+    ap.add_argument("--no-whole", action="store_true", help="skip the whole-process comparison")
+    ap.add_argument("--whole-only", action="store_true", help="only the whole-process comparison")
+    args = ap.parse_args(argv)
+
+    tmp = None
+    if args.gcode is None:
+        tmp = tempfile.TemporaryDirectory(prefix="gatekeeper-bench-gcode-")
+        t = time.perf_counter()
+        path = make_gcode(Path(tmp.name) / "typical.gcode", args.size_mb)
+        print(f"generated {path.name}: {os.path.getsize(path) / 1e6:.1f} MB in {time.perf_counter() - t:.1f} s")
+    else:
+        path = args.gcode[0]
+    if not args.whole_only:
+        in_process(path, args.repeat)
     if not args.no_whole:
         octoprint = octoprint_python(args.octoprint)
         if octoprint is None:
