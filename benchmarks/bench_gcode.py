@@ -300,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="benchmark this file instead of a generated one (repeatable)")
     ap.add_argument("--keep", action="store_true", help="keep the generated file")
     ap.add_argument("--before", default=BEFORE_REF, help="git ref timed as the before (default %(default)s; '' for none)")
+    ap.add_argument("--before-src", type=Path, default=None,
+                    help="an unpacked checkout to time as the before instead of git archive of --before")
     ap.add_argument("--octoprint", default=None, help="python of a venv with OctoPrint installed")
     ap.add_argument("--no-whole", action="store_true", help="skip the whole-process comparison")
     ap.add_argument("--whole-only", action="store_true", help="only the whole-process comparison")
@@ -320,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         if octoprint is None:
             print("(OctoPrint not found: no OctoPrint row; pass --octoprint or set GATEKEEPER_BENCH_OCTOPRINT)")
         with tempfile.TemporaryDirectory(prefix="gatekeeper-bench-before-") as src:
-            before = before_checkout(args.before, Path(src)) if args.before else None
+            before = args.before_src or (before_checkout(args.before, Path(src)) if args.before else None)
             whole_process(args.gcode or [path], args.repeat, before, octoprint, args.before)
     if args.keep and tmp is not None:
         kept = Path.cwd() / "typical.gcode"
