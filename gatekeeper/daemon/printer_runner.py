@@ -26,6 +26,7 @@ from gatekeeper.config import PrinterSettings
 from gatekeeper.daemon.queue import JobRecord, Queue, StateConflict
 from gatekeeper.errors import GatekeeperError, GcodeError, PrinterError
 from gatekeeper.port_defaults import is_sim_port
+from gatekeeper.profile_selection import AUTO
 
 __all__ = ["PrinterRunner"]
 
@@ -45,11 +46,15 @@ class PrinterRunner(threading.Thread):
         The journal (thread-safe; shared with the main loop).
     on_finished : callable(JobRecord)
         Called with a job after the runner moved it to a state a person may want to hear of.
+    profile : str
+        The config's ``profile`` (a job's own setting wins), for the printer checks before a release.
     """
 
-    def __init__(self, settings: PrinterSettings, queue: Queue, *, on_finished: Callable[[JobRecord], None]):
+    def __init__(self, settings: PrinterSettings, queue: Queue, *, on_finished: Callable[[JobRecord], None],
+                 profile: str = AUTO):
         super().__init__(name="gatekeeper-printer", daemon=True)
         self.settings = settings
+        self.profile = profile  # the config's profile: the printer checks before a release use it
         self.queue = queue
         self.on_finished = on_finished
         self.link = None
@@ -266,7 +271,9 @@ class PrinterRunner(threading.Thread):
             log.warning("the printer did not answer M27: %s", exc)
             self._lost_link()
             return
-        source = self._judged_bytes(job)
+        if self._wrong_printer(job):
+            return
+        source = self._judged_bytes(job)  # after the check, so the checked file is proven the claimed bytes
         if source is None:
             return
         with source:
@@ -280,6 +287,27 @@ class PrinterRunner(threading.Thread):
                 self._release_sd(job, source)
             else:
                 self._stream(job, source)
+
+    def _wrong_printer(self, job: JobRecord) -> bool:
+        """Hold `job` (True) when its G-code fails a printer check against the connected printer.
+
+        It may have been judged before this printer answered, or against another one. A
+        person's release (`jobs release`) is theirs and is not second-guessed.
+        """
+        from gatekeeper.daemon.printer_match import printer_mismatch
+
+        entry = job.file("gcode")
+        if entry is None or job.override:
+            return False
+        path = self.queue.file_path(job, entry)
+        configured = (job.settings.profile if job.settings is not None else None) or self.profile
+        try:
+            reasons = printer_mismatch(path, configured, self.info)
+        except GatekeeperError as exc:
+            reasons = [str(exc).replace(str(path), entry.name)]
+        if reasons:
+            self._finish(job, "held", "; ".join(reasons), decision="hold", reasons=reasons)
+        return bool(reasons)
 
     def _judged_bytes(self, job: JobRecord):
         """A private copy of the job's G-code that hashes as claimed and judged, or None (the job is held).

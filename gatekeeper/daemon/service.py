@@ -204,7 +204,7 @@ class Daemon:
         if cfg.http.listen:
             self._start_http()
         self.notifier = Notifier(cfg.notify, self.queue.root)
-        self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._finished)
+        self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._finished, profile=cfg.profile)
         self._status = StatusPublisher(self.queue.root, self.runner)
         self._recover()
         if self._own_worker:

@@ -29,6 +29,10 @@ __all__ = ["JudgeRequest", "JudgeResult", "judge", "AnalysisWorker", "worker_mai
 
 log = logging.getLogger(__name__)
 
+# profile = "auto" and no printer answer: the printer thread runs these checks before it sends (printer_match.py)
+NOT_CHECKED_YET = ("the printer checks (nozzle, printer model, build volume, temperatures) were not run: the printer "
+                   "has not answered yet; they run against it before anything is sent")
+
 
 @dataclass
 class JudgeRequest:
@@ -123,6 +127,8 @@ def _judge(request: JudgeRequest) -> JudgeResult:
     outcome = judge_job(request.model_path, request.gcode_path, options)
     verdict = outcome.report.verdict
     warnings = list(verdict.warnings)
+    if request.gcode_path and choice.profile is None and info is None:
+        warnings.append(NOT_CHECKED_YET)
     reports = _write_reports(outcome, request, warnings)
     report = outcome.report
     summary = {

@@ -25,8 +25,12 @@ import numpy as np
 
 from gatekeeper.results import RuleResult
 
-__all__ = ["check_gcode", "GcodeChecker", "FORBIDDEN_COMMANDS", "DEFAULT_PURGE_ALLOWANCE_MM", "hold_reasons",
-           "same_nozzle", "same_printer_model"]
+__all__ = ["check_gcode", "GcodeChecker", "FORBIDDEN_COMMANDS", "DEFAULT_PURGE_ALLOWANCE_MM", "PRINTER_CHECKS",
+           "hold_reasons", "same_nozzle", "same_printer_model"]
+
+# The checks that depend on which printer the job goes to (the rest depend on the file alone).
+PRINTER_CHECKS = ("gcode.build_volume", "gcode.hotend_temperature", "gcode.bed_temperature",
+                  "gcode.printer_model", "gcode.nozzle")
 
 # What each refused command does (the sentence tells the operator why it was refused).
 FORBIDDEN_COMMANDS = {
