@@ -45,6 +45,20 @@ def test_unit_is_hardened_and_runs_as_dialout_user(unit):
 
 
 @pytest.mark.parametrize("unit", ["gatekeeper.service", "gatekeeper@.service"])
+def test_the_unit_lets_the_daemon_listen_only_on_the_web_port(unit):
+    import tomllib
+
+    from gatekeeper.config import split_listen
+
+    d = _directives(UNITS / unit)
+    assert d["SocketBindDeny"] == ["any"] and len(d["SocketBindAllow"]) == 1
+    low, _, high = d["SocketBindAllow"][0].removeprefix("tcp:").partition("-")
+    example = tomllib.loads((UNITS / "gatekeeper.toml").read_text().replace("# listen", "listen"))
+    host, port = split_listen(example["http"]["listen"])
+    assert host == "127.0.0.1" and int(low) <= port <= int(high or low)
+
+
+@pytest.mark.parametrize("unit", ["gatekeeper.service", "gatekeeper@.service"])
 def test_execstart_is_a_watch_command_gatekeeper_parses(unit):
     import argparse
 

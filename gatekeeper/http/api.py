@@ -94,8 +94,9 @@ async def get_queue(request: web.Request) -> web.Response:
     if states and any(s not in STATES for s in states):
         return json_error(400, f"unknown state; states are {', '.join(STATES)}")
     key = ("queue", tuple(states or ()))
-    view = await ctx.cached(key, request.app[CHANGES].version or None, views.queue_view, ctx.queue, states)
-    return web.json_response(view)
+    body = await ctx.cached(key, request.app[CHANGES].version or None,
+                            lambda: json.dumps(views.queue_view(ctx.queue, states)).encode())
+    return web.Response(body=body, content_type="application/json")
 
 
 @routes.get("/api/jobs/{job_id:[0-9]{1,12}}")

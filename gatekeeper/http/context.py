@@ -37,13 +37,18 @@ class Context:
         return await asyncio.get_running_loop().run_in_executor(self.executor, lambda: fn(*args, **kwargs))
 
     async def cached(self, key, version, fn, *args):
-        """fn(*args) once per `version` of the journal (the 20-clients-a-second case costs one query)."""
+        """fn(*args) once per `version` of the journal, shared by every request that asks meanwhile
+        (20 clients polling at once cost one query and one serialisation)."""
         hit = self._cache.get(key)
-        if hit is not None and hit[0] == version:
-            return hit[1]
-        value = await self.run(fn, *args)
-        self._cache[key] = (version, value)
-        return value
+        if hit is None or hit[0] != version:
+            hit = (version, asyncio.ensure_future(self.run(fn, *args)))
+            self._cache[key] = hit
+        try:
+            return await asyncio.shield(hit[1])
+        except Exception:
+            if self._cache.get(key) is hit:
+                del self._cache[key]
+            raise
 
     def status_now(self, max_age_s: float = 0.5) -> dict | None:
         hit = self._cache.get("status")
