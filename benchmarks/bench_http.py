@@ -6,8 +6,8 @@
 Two runs of the same flood, one after the other, each with a fresh queue and a fresh
 `gatekeeper watch --http` child process on the built-in simulated printer (sim://): --jobs small
 models (boxes of distinct sizes, every other one open at the top so it is held) are dropped
-into incoming/ one every --interval seconds (temp name, then rename). The first run has no
-clients; the second has --pollers clients that GET /api/queue and /api/printer once a second
+into incoming/ one every --interval seconds (temp name, then rename). One run has no
+clients, the other (first in every second pair, so order effects cancel) has --pollers clients that GET /api/queue and /api/printer once a second
 and --streams clients that follow /api/events and re-read /api/queue on each event, 150 ms
 debounced, as the page does. The clients run in a separate process at nice 19 (on the
 printer's host they would be browsers on other machines; niced, they still take this
@@ -15,7 +15,8 @@ machine's spare cycles). Loopback only; every loop ends at a deadline.
 
 Prints, for each run: drop-to-verdict p50/p95/max (s), from each file's rename to the journal's
 first held/ready/released/failed transition; the daemon main process's peak RSS (VmHWM, MB;
-the analysis worker is a separate process); the clients' requests, errors and p95 response
+the analysis worker is a separate process) and its CPU seconds (the web server's cost in
+a figure the machine's other load barely moves); the clients' requests, errors and p95 response
 time; the load average at the start and the end. Then the ratio of the two p95s.
 """
 
@@ -85,6 +86,13 @@ def _rss_mb(pid: int) -> tuple[float, float]:
             key, _, value = line.partition(":")
             fields[key] = value
     return int(fields["VmRSS"].split()[0]) / 1024, int(fields["VmHWM"].split()[0]) / 1024
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used (its own threads; not its children)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _get(conn: http.client.HTTPConnection, path: str) -> float:
@@ -212,6 +220,7 @@ def run(models, interval: float, pollers: int, streams: int) -> dict:
         peak = max(peak, _rss_mb(daemon.pid)[0])
         time.sleep(0.5)
     rss, hwm = _rss_mb(daemon.pid)
+    cpu = _cpu_s(daemon.pid)
     if clients is not None:
         Path(stop_path).touch()
         clients.join(60)
@@ -220,7 +229,7 @@ def run(models, interval: float, pollers: int, streams: int) -> dict:
     latencies = sorted(judged[n] - dropped[n] for n in judged if n in dropped)
     figures = {"jobs": len(models), "judged": len(latencies), "p50_s": statistics.median(latencies),
                "p95_s": latencies[int(0.95 * (len(latencies) - 1))], "max_s": latencies[-1],
-               "rss_mb": round(rss, 1), "peak_rss_mb": round(max(peak, hwm), 1),
+               "rss_mb": round(rss, 1), "peak_rss_mb": round(max(peak, hwm), 1), "main_cpu_s": round(cpu, 1),
                "loadavg_start": [round(x, 2) for x in load_start],
                "loadavg_end": [round(x, 2) for x in os.getloadavg()]}
     if clients is not None and os.path.exists(out_path):
@@ -240,11 +249,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.jobs} jobs, one every {args.interval} s; {os.cpu_count()} cores", flush=True)
     ratios, peaks = [], []
     for pair in range(args.pairs):
-        quiet = run(models, args.interval, 0, 0)
-        print(f"pair {pair + 1} without clients:", json.dumps(quiet), flush=True)
-        loaded = run(models, args.interval, args.pollers, args.streams)
-        print(f"pair {pair + 1} with {args.pollers} pollers + {args.streams} event streams:", json.dumps(loaded),
-              flush=True)
+        runs = {}
+        for clients in ((False, True) if pair % 2 == 0 else (True, False)):  # alternate: order effects cancel
+            runs[clients] = run(models, args.interval, *((args.pollers, args.streams) if clients else (0, 0)))
+            label = f"with {args.pollers} pollers + {args.streams} event streams" if clients else "without clients"
+            print(f"pair {pair + 1} {label}:", json.dumps(runs[clients]), flush=True)
+        quiet, loaded = runs[False], runs[True]
         ratios.append(loaded["p95_s"] / quiet["p95_s"])
         peaks.append(loaded["peak_rss_mb"])
         print(f"pair {pair + 1}: p95 drop-to-verdict {quiet['p95_s']:.2f} s without clients, {loaded['p95_s']:.2f} s "

@@ -43,6 +43,9 @@ def test_overrides_go_through_the_journal_with_the_key_name(tmp_path):
         assert reply.status == 201 and reply.headers["Location"].endswith("/api/files/local/box.stl")
         job = wait_long(lambda: (j := _by_name(root, "box")) and j.state == "held" and j, what="the upload judged")
         assert job.reasons[0].startswith("watertight: air inside reaches the outside")  # the leaky box is held for its leak
+        uploaded = wait_long(lambda: [t for t in _by_name(root, "box").transitions if t.actor == "key alice"],
+                             what="the uploader journaled")
+        assert uploaded[0].reason == "uploaded over HTTP: box.stl"
         listed = call(base, "GET", "/api/queue").json()
         row = next(r for r in listed["jobs"] if r["id"] == job.id)
         assert row["state"] == "held" and row["first_reason"] == job.reasons[0]
@@ -160,3 +163,22 @@ def test_the_event_stream_announces_a_change(tmp_path):
         assert call(base, "POST", "/api/queue/pause", body={}, headers={"X-Api-Key": key}).status == 200
         assert changed.wait(20), "no queue event after the pause"
         sock.close()
+
+
+def test_awaiting_a_clear_bed_is_shown_and_confirmed(tmp_path):
+    root = tmp_path / "queue"
+    with web_daemon(root) as (running, base, key):
+        drop(root, "bracket.stl", _stl(good_bracket()))
+        drop(root, "bracket.gcode", "\n".join(bracket_gcode()) + "\n")
+        job = wait_long(lambda: (j := _by_name(root, "bracket")) and j.state == "awaiting_clear" and j,
+                        what="the print to finish")
+        view = call(base, "GET", "/api/printer").json()["gatekeeper"]
+        assert view["awaiting_clear"] == [{"id": job.id, "name": "bracket"}]
+        assert call(base, "GET", "/api/printer").json()["state"]["flags"]["ready"] is False
+        assert call(base, "POST", "/api/printer/clear", body={}).status == 401
+        cleared = call(base, "POST", "/api/printer/clear", body={"reason": "took the part off"},
+                       headers={"X-Api-Key": key})
+        assert cleared.status == 200 and [j["id"] for j in cleared.json()["cleared"]] == [job.id]
+        done = _by_name(root, "bracket")
+        assert done.state == "done" and done.transitions[-1].actor == "key alice"
+        assert "took the part off" in done.transitions[-1].reason

@@ -14,6 +14,7 @@ from gatekeeper.config import DaemonConfig
 from gatekeeper.daemon.queue import Queue
 from gatekeeper.http.auth import Sessions
 from gatekeeper.http.keys import KeyStore
+from gatekeeper.http.uploads import Uploads
 
 __all__ = ["Context", "CONTEXT", "CHANGES", "context", "json_error"]
 
@@ -29,6 +30,7 @@ class Context:
     sessions: Sessions
     status: Callable[[], dict | None]  # the printer's state (daemon/status.printer_status or the file)
     listen_host: str
+    uploads: Uploads = field(default_factory=Uploads)
     executor: ThreadPoolExecutor = field(default_factory=lambda: ThreadPoolExecutor(2, thread_name_prefix="gk-http"))
     _cache: dict = field(default_factory=dict)
 

@@ -88,6 +88,7 @@ class Changes:
                 if version != self.version:
                     self.version = version
                     self._send("queue", {"version": list(version)})
+                    await self.ctx.run(self.ctx.uploads.attribute, self.ctx.queue)
                 if printer != self._printer:
                     self._printer = printer
                     self._send("printer", {})

@@ -21,6 +21,7 @@ from aiohttp.http_exceptions import BadHttpMessage
 
 from gatekeeper import __version__
 from gatekeeper.daemon.service import role_of
+from gatekeeper.http.auth import actor_of
 from gatekeeper.http.context import context
 
 __all__ = ["routes", "upload_name_problem", "OCTOPRINT_API_VERSION"]
@@ -127,6 +128,7 @@ async def post_files(request: web.Request) -> web.Response:
             os.link(saved[0], final)  # atomic and never replaces a file still waiting in incoming/
         except FileExistsError:
             return _text(409, f"{name} is already waiting in incoming/; upload it under another name")
+        ctx.uploads.add(name, actor_of(request["identity"]))
     except web.HTTPRequestEntityTooLarge:
         return _text(413, f"the upload is larger than the limit of {ctx.config.http.max_upload_mb:g} MB")
     except (BadHttpMessage, ValueError) as exc:
