@@ -7,6 +7,7 @@ and `gatekeeper queue` call, with the key's name as the journal's actor.
 from __future__ import annotations
 
 import json
+import time
 
 from aiohttp import web
 
@@ -16,7 +17,7 @@ from gatekeeper.daemon.queue import STATES, QueueError, StateConflict
 from gatekeeper.errors import GatekeeperError
 from gatekeeper.http import views
 from gatekeeper.http.auth import SESSION_COOKIE, actor_of
-from gatekeeper.http.context import CHANGES, context, json_error
+from gatekeeper.http.context import CHANGES, REFRESH_S, context, json_error
 
 __all__ = ["routes"]
 
@@ -95,7 +96,7 @@ async def get_queue(request: web.Request) -> web.Response:
         return json_error(400, f"unknown state; states are {', '.join(STATES)}")
     key = ("queue", tuple(states or ()))
     body = await ctx.cached(key, request.app[CHANGES].version or None,
-                            lambda: json.dumps(views.queue_view(ctx.queue, states)).encode())
+                            lambda: json.dumps(views.queue_view(ctx.queue, states)).encode(), max_rate_s=REFRESH_S)
     return web.Response(body=body, content_type="application/json")
 
 
@@ -155,7 +156,9 @@ async def post_clear(request: web.Request) -> web.Response:
 
 async def _printer(request: web.Request) -> dict:
     ctx = context(request)
-    return await ctx.run(views.printer_view, ctx.queue, ctx.status_now())
+    moment = int(time.monotonic() / REFRESH_S)  # temperatures change without the journal
+    return await ctx.cached("printer", (request.app[CHANGES].version, moment),
+                            lambda: views.printer_view(ctx.queue, ctx.status_now()))
 
 
 @routes.get("/api/printer")

@@ -19,6 +19,7 @@ from gatekeeper.http.uploads import Uploads
 __all__ = ["Context", "CONTEXT", "CHANGES", "context", "json_error"]
 
 CONTEXT = web.AppKey("gatekeeper", object)
+REFRESH_S = 0.5  # the queue and printer views are recomputed at most this often, however many clients ask
 CHANGES = web.AppKey("changes", object)  # events.Changes: the journal's version and the event streams
 
 
@@ -38,12 +39,18 @@ class Context:
         """fn(*args, **kwargs) in the pool: journal reads and writes never stall the event loop."""
         return await asyncio.get_running_loop().run_in_executor(self.executor, lambda: fn(*args, **kwargs))
 
-    async def cached(self, key, version, fn, *args):
+    async def cached(self, key, version, fn, *args, max_rate_s: float = 0.0):
         """fn(*args) once per `version` of the journal, shared by every request that asks meanwhile
-        (20 clients polling at once cost one query and one serialisation)."""
+        (20 clients polling at once cost one query and one serialisation).
+
+        With `max_rate_s`, a value is reused for that long even when the version moved on (a flood
+        of jobs changes it several times a second); the event stream sends a trailing event after
+        the last change (events.Changes), so a page still ends up with the latest state.
+        """
         hit = self._cache.get(key)
-        if hit is None or hit[0] != version:
-            hit = (version, asyncio.ensure_future(self.run(fn, *args)))
+        fresh = hit is not None and (hit[0] == version or time.monotonic() - hit[2] < max_rate_s)
+        if not fresh:
+            hit = (version, asyncio.ensure_future(self.run(fn, *args)), time.monotonic())
             self._cache[key] = hit
         try:
             return await asyncio.shield(hit[1])
@@ -52,7 +59,7 @@ class Context:
                 del self._cache[key]
             raise
 
-    def status_now(self, max_age_s: float = 0.5) -> dict | None:
+    def status_now(self, max_age_s: float = REFRESH_S) -> dict | None:
         hit = self._cache.get("status")
         if hit is None or time.monotonic() - hit[0] > max_age_s:
             hit = (time.monotonic(), self.status())

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from aiohttp import web
 
-from gatekeeper.http.context import CHANGES
+from gatekeeper.http.context import CHANGES, REFRESH_S
 
 
 __all__ = ["Changes", "JournalVersion", "events_handler"]
@@ -67,6 +67,7 @@ class Changes:
         self.subscribers: set[asyncio.Queue] = set()
         self._task: asyncio.Task | None = None
         self._printer = ""
+        self._changed_at: float | None = None
 
     def start(self) -> None:
         self._task = asyncio.get_running_loop().create_task(self._poll())
@@ -85,10 +86,15 @@ class Changes:
             try:
                 version = await self.ctx.run(self.journal)
                 printer = _printer_digest(self.ctx.status_now())
+                now = asyncio.get_running_loop().time()
                 if version != self.version:
                     self.version = version
+                    self._changed_at = now
                     self._send("queue", {"version": list(version)})
                     await self.ctx.run(self.ctx.uploads.attribute, self.ctx.queue)
+                elif self._changed_at is not None and now - self._changed_at > REFRESH_S:
+                    self._changed_at = None  # the trailing event: the views cached meanwhile are stale now
+                    self._send("queue", {"version": list(version)})
                 if printer != self._printer:
                     self._printer = printer
                     self._send("printer", {})
