@@ -271,12 +271,12 @@ class PrinterRunner(threading.Thread):
             log.warning("the printer did not answer M27: %s", exc)
             self._lost_link()
             return
-        if self._wrong_printer(job):
-            return
-        source = self._judged_bytes(job)  # after the check, so the checked file is proven the claimed bytes
+        source = self._judged_bytes(job)  # first: changed bytes are held as such, before any check reads them
         if source is None:
             return
         with source:
+            if self._wrong_printer(job):  # reads the job's file, which the snapshot just proved the claimed bytes
+                return
             mode = job.release_mode or "stream"
             try:
                 job = self.queue.transition(job.id, "releasing", f"releasing to {self.settings.port} ({mode})",
