@@ -95,3 +95,26 @@ def test_real_prusa_slicer_gcode_for_a_06_mm_nozzle_is_held_on_the_mk3s_in_eithe
         assert job.state == "held", (order, job.state, job.reasons)
         assert any("0.6 mm nozzle" in r and "0.4 mm" in r for r in job.reasons), (order, job.reasons)
         assert job_lines(printer.executed) == [], order
+
+
+def test_a_running_daemon_checks_a_job_against_the_printer_that_turns_up_on_its_port(tmp_path):
+    from gatekeeper.printer.simulator import VirtualPrinter, run_pty
+    from test_daemon_helpers import DaemonThread, queue_jobs, wait_for
+
+    root = tmp_path / "queue"
+    device = tmp_path / "ttyPRINTER"  # nothing there yet: the first connection attempt fails
+    commands = _drop_pair(root)
+
+    def states():
+        return {job.name: job.state for job in queue_jobs(root)}
+
+    with DaemonThread(_config(root, str(device))):
+        wait_for(lambda: states() == {"wide": "ready", "fits": "ready"}, timeout_s=60, what="both judged, no printer")
+        printer = VirtualPrinter("mk3s", clock_speed=2000.0)
+        run_pty(printer, link_path=device)  # the printer is switched on: a real pty behind the port's name
+        try:
+            wait_for(lambda: states() == {"wide": "held", "fits": "done"}, timeout_s=60, what="the MK3S's verdicts")
+        finally:
+            printer.pty_server.stop()
+            printer.close()
+    _assert_wide_held_fits_sent(queue_jobs(root), printer, commands)
