@@ -17,6 +17,7 @@ the log (error), the job's reason and its notification, and is tried again at th
 from __future__ import annotations
 
 import logging
+import os
 import queue as queue_mod
 import threading
 import time
@@ -275,7 +276,7 @@ class PrinterRunner(threading.Thread):
         if source is None:
             return
         with source:
-            if self._wrong_printer(job):  # reads the job's file, which the snapshot just proved the claimed bytes
+            if self._wrong_printer(job, source):  # reads that private copy: the bytes it checks are the ones sent
                 return
             mode = job.release_mode or "stream"
             try:
@@ -288,8 +289,8 @@ class PrinterRunner(threading.Thread):
             else:
                 self._stream(job, source)
 
-    def _wrong_printer(self, job: JobRecord) -> bool:
-        """Hold `job` (True) when its G-code fails a printer check against the connected printer.
+    def _wrong_printer(self, job: JobRecord, source) -> bool:
+        """Hold `job` (True) when `source`, its judged bytes, fail a printer check against the connected printer.
 
         It may have been judged before this printer answered, or against another one. A
         person's release (`jobs release`) is theirs and is not second-guessed.
@@ -297,9 +298,10 @@ class PrinterRunner(threading.Thread):
         from gatekeeper.daemon.printer_match import printer_mismatch
 
         entry = job.file("gcode")
-        if entry is None or job.override:
+        if job.override:
             return False
-        path = self.queue.file_path(job, entry)
+        # the private copy itself (it has no name); elsewhere the claimed file, which it was copied from
+        path = f"/proc/self/fd/{source.fileno()}" if os.path.isdir("/proc/self/fd") else self.queue.file_path(job, entry)
         configured = (job.settings.profile if job.settings is not None else None) or self.profile
         try:
             reasons = printer_mismatch(path, configured, self.info)
