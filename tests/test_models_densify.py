@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -43,7 +45,7 @@ def test_slabs_partition_the_samples(seed):
 @pytest.mark.parametrize("shape", ["any", "sliver", "flat", "vertical", "tiny"])
 def test_samples_cover_the_slab_part_of_each_triangle(shape):
     """Every surface point well inside the slab has a sample within one step (xy and z)."""
-    rng = np.random.default_rng(hash(shape) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(shape.encode()))  # hash() of a str changes per process
     xy, zs = 0.4, 0.1
     for _ in range(8):
         tri = rng.uniform(0, 10, (3, 3))
@@ -71,6 +73,20 @@ def test_samples_cover_the_slab_part_of_each_triangle(shape):
         diff = np.abs(samples[near] - probes[:, None, :])
         steps = np.maximum(np.hypot(diff[..., 0], diff[..., 1]) / xy, diff[..., 2] / zs).min(axis=1)
         assert steps.max() <= 1.0, (shape, steps.max())
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: a nearly flat triangle inside one slab can get only its 3 "
+                   "vertices as samples (about 1 in 40 random ones; found by the test above with a per-process seed)")
+def test_a_flat_triangle_inside_one_slab_is_covered():
+    rng = np.random.default_rng(94)
+    for _ in range(5):  # the 5th triangle of seed 94 is the counterexample
+        tri = rng.uniform(0, 10, (3, 3))
+        tri[:, 2] = 5.0 + rng.uniform(0, 0.02, 3)
+        probes = rng.dirichlet([1, 1, 1], 4000) @ tri
+    src = MeshSource(tri, np.array([[0, 1, 2]]), xy_step_mm=0.4, z_step_mm=0.1)
+    samples = src.points_in(tri[:, 2].min() - 0.01, tri[:, 2].max() + 0.01)
+    dist, _ = cKDTree(samples[:, :2]).query(probes[:, :2])
+    assert dist.max() <= 0.4, (len(samples), dist.max())
 
 
 def test_a_sliver_costs_its_area_not_its_length_squared():
