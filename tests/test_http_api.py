@@ -112,7 +112,9 @@ def test_a_streaming_job_shows_percent_elapsed_and_eta_in_the_api_and_the_cli(tm
 
     root = tmp_path / "queue"
     with web_daemon(root) as (running, base, key):
-        running.printer.line_time_s = 0.004  # a stream of a few seconds: long enough to look at
+        # 40 ms a line: the 1,448-line stream lasts about a minute, so it is still running while a
+        # loaded machine answers the API and the CLI below (the test cancels it when done)
+        running.printer.line_time_s = 0.04
         drop(root, "bracket.stl", _stl(good_bracket()))
         drop(root, "bracket.gcode", _gcode_with_m73())
         view = wait_long(lambda: (v := call(base, "GET", "/api/printer").json()["gatekeeper"])["printing"]
