@@ -15,6 +15,14 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Under CI, Hypothesis draws the same examples every run: a red CI is then reproducible, and a
+# rare case found by chance on a developer's machine becomes a named test (see
+# test_densify_layer_raster.py) instead of failing one CI run in N.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("GATEKEEPER_CORPUS", ROOT.parent / "shared" / "data" / "corpus"))

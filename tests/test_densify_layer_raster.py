@@ -140,6 +140,12 @@ def test_random_small_meshes(seed, n_faces, dz, share, xy, snap):
     _assert_same(src, grid, _orders(grid, seed=seed % 1000)[:3 * (grid.n_layers + 1)])
 
 
+@pytest.mark.xfail(strict=True, reason="a known gap in models/densify.py: layer_raster marks one cell "
+                   "(layer 6, row 1, column 27) that rasterising points_in leaves empty; found by Hypothesis")
+def test_random_small_meshes_case_found_by_hypothesis():
+    test_random_small_meshes.hypothesis.inner_test(seed=184997, n_faces=8, dz=0.35, share=0.25, xy=0.1, snap=True)
+
+
 @pytest.mark.parametrize("flip", [False, True])
 def test_level_lines_on_a_steep_triangles_flat_edge_are_made(flip):
     """A wall triangle whose flat edge lies on a layer boundary keeps that boundary's whole
