@@ -191,19 +191,20 @@ def test_supercover_walls_are_not_crossed_by_diagonal_air():
 def test_bead_widths_from_the_extruded_volume(tmp_path):
     from gatekeeper.gcode.beads import DEFAULT_FILAMENT_MM, BeadWidths
     from gatekeeper.gcode.parse import GcodeParser
+    from gatekeeper.gcode.settings import GcodeSettings
 
     path = tmp_path / "v.gcode"
     path.write_text("M200 D1.75\nG1 X1 E1\n")
     parser = GcodeParser(path)
     list(parser.blocks())
-    assert BeadWidths.of(parser, {}, 0.4).mm3_per_e == 1.0  # M200 D>0: E is mm^3
-    assert BeadWidths.of(parser, {"flavor": "UltiGCode"}, 0.4).notes == ["E is volumetric (mm^3)"]
+    assert BeadWidths.of(parser, GcodeSettings(), 0.4).mm3_per_e == 1.0  # M200 D>0: E is mm^3
+    assert BeadWidths.of(parser, GcodeSettings(flavor="UltiGCode"), 0.4).notes == ["E is volumetric (mm^3)"]
     path.write_text("G1 X1 E1\n")
     parser = GcodeParser(path)
     list(parser.blocks())
-    three = BeadWidths.of(parser, {"raw": {"filament_diameter": "3"}}, 0.4)  # Slic3r's default
+    three = BeadWidths.of(parser, GcodeSettings(raw={"filament_diameter": "3"}), 0.4)  # Slic3r's default
     assert three.mm3_per_e == pytest.approx(math.pi * 2.25) and not three.notes
-    assumed = BeadWidths.of(parser, {}, 0.4)
+    assumed = BeadWidths.of(parser, GcodeSettings(), 0.4)
     assert assumed.mm3_per_e == pytest.approx(math.pi * DEFAULT_FILAMENT_MM ** 2 / 4)
     assert "1.75 mm assumed" in assumed.notes[0]
     # a 0.45 mm bead at 0.2 mm: E per mm = 0.45 * 0.2 / filament area

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gatekeeper.gcode.layers import PrintedLayers
+from gatekeeper.gcode.settings import GcodeSettings
 
 __all__ = ["BeadWidths", "DEFAULT_FILAMENT_MM", "WIDTH_RANGE"]
 
@@ -45,12 +46,12 @@ class BeadWidths:
     notes: list[str] = field(default_factory=list)
 
     @classmethod
-    def of(cls, parser, settings: dict, cell_mm: float) -> "BeadWidths":
+    def of(cls, parser, settings: GcodeSettings, cell_mm: float) -> "BeadWidths":
         """Read volumetric E and the filament diameter from the parsed file and its settings."""
-        raw = settings.get("raw", {})
+        raw = settings.raw
         m200 = [c.param("D") for c in parser.commands if c.code == "M200"]
         if any(d and d > 0 for d in m200) or raw.get("use_volumetric_e", "").strip() == "1" \
-                or str(settings.get("flavor", "")).strip().lower() == "ultigcode":
+                or settings.ultigcode:
             return cls(1.0, cell_mm, ["E is volumetric (mm^3)"])
         diameters = [float(x) for x in raw.get("filament_diameter", "").replace(";", ",").split(",")
                      if x.strip().replace(".", "", 1).isdigit()]

@@ -316,7 +316,7 @@ class GcodeChecker:
         if "prusaslicer_config" in raw and raw["prusaslicer_config"].strip() != "end":
             return RuleResult(name="gcode.complete", severity="hold", measured=summary.last_line[:40], expected=expected,
                               passed=False, sentence="the file is truncated: PrusaSlicer's config block at the end is missing")
-        if str(self.settings.get("flavor", "")).strip().lower() == "ultigcode" \
+        if self.settings.ultigcode \
                 and summary.last_line.strip().lower() == ";end of gcode":
             # Ultimaker's firmware cools down and parks by itself: Cura's UltiGCode ends with its marker
             return RuleResult(name="gcode.complete", severity="hold", measured="complete", expected=expected, passed=True,

@@ -42,6 +42,11 @@ class GcodeSettings(BaseModel):
     raw: dict[str, str] = Field(default_factory=dict)
     sources: dict[str, str] = Field(default_factory=dict)
 
+    @property
+    def ultigcode(self) -> bool:
+        """Cura's UltiGCode flavour: E is volumetric (mm^3) and the printer ends the print itself."""
+        return (self.flavor or "").strip().lower() == "ultigcode"
+
     def get(self, key: str, default: Any = None) -> Any:
         value = self[key] if key in type(self).model_fields or key == "settings_source" else None
         return default if value is None else value
