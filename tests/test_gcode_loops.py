@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gatekeeper.gcode.source import _outer_loops
+from gatekeeper.gcode.source import _closed_loops, _outer_loops
 
 
 def _circles(n_layers, per_layer, chords, radius=20.0):
@@ -48,3 +48,34 @@ def test_a_wall_that_passes_near_its_start_closes_only_where_its_extrusion_stops
     travel = np.array([[0, 0, 5, 5, 0, 0, 1.0]])  # then the nozzle leaves
     loops, n_open = _outer_loops([np.concatenate([rows, travel])], tol_mm=0.05)
     assert n_open == 0 and len(loops[0]) == 1 and len(loops[0][0]) == len(pts)
+
+
+def _rows(pts, how, layer=0):
+    """(k, 7) rows along the polyline `pts`, each move's `how` (1 extrude, 0 travel, -1 wipe)."""
+    pts = np.asarray(pts, float)
+    k = len(pts) - 1
+    return np.column_stack([pts[:-1], pts[1:], np.full(k, layer), np.broadcast_to(how, k), np.ones(k)])
+
+
+def test_a_thin_outer_piece_the_nozzle_leaves_is_no_edge_of_the_next_loop():
+    # PrusaSlicer 2.5 (thingi-472042, z 11.55): a one-bead strip typed External perimeter, an
+    # outer-typed travel away, inner perimeters (not listed), then the outer loop from the strip's start
+    strip = _rows([[95.16, 125.63], [89.87, 125.63]], 1)
+    away = _rows([[89.87, 125.63], [96.18, 126.44]], 0)
+    box = _rows([[95.16, 125.63], [124.78, 125.62], [124.78, 131.23], [95.36, 131.07], [95.36, 125.82], [95.2, 125.67]], 1)
+    loops = _closed_loops(_outer_loops([np.concatenate([strip, away, box])], tol_mm=0.11)[0], 0.45)
+    assert len(loops[0]) == 1
+    assert loops[0][0][:, 0].min() > 95.1  # the strip and the travel are not in it
+
+
+def test_a_wipe_is_not_a_travel_leading_into_the_next_piece():
+    # PrusaSlicer 2.5 (thingi-472042 MK3S, z 11.6): a closed loop, a wipe back over it, a travel,
+    # then a thin strip extruded back to the loop's end: the wipe and the strip make no loop
+    loop = _rows([[114.89, 130.68], [114.7, 136.13], [100.22, 136.04], [100.22, 130.75], [114.83, 130.7]], 1)
+    wipe = _rows([[114.83, 130.7], [114.72, 130.83], [114.71, 133.94]], -1)
+    travel = _rows([[114.71, 133.94], [120.15, 130.68]], 0)
+    strip = _rows([[120.15, 130.68], [114.89, 130.68]], 1)
+    wipe2 = _rows([[114.89, 130.68], [114.91, 130.68], [118.18, 130.68]], -1)
+    loops, _ = _outer_loops([np.concatenate([loop, wipe, travel, strip, wipe2])], tol_mm=0.11)
+    loops = _closed_loops(loops, 0.45)  # the strip's path ends 2 mm from its start: open
+    assert len(loops[0]) == 1 and loops[0][0][:, 0].max() < 115

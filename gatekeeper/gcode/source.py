@@ -221,7 +221,9 @@ class ToolpathSource:
                 filler[: len(counts)] += counts
             sel = (oc > 0) & moved
             if sel.any():
-                outer_moves.append(np.concatenate([rows[sel, :5], ext[sel, None], (oc[sel] == 1)[:, None],
+                # column 5: 1 extruding, 0 travel, -1 retracting (a wipe back over the wall just laid)
+                how = np.where(ext, 1.0, np.where(block.extruded_mm < -EXTRUDE_EPS, -1.0, 0.0))
+                outer_moves.append(np.concatenate([rows[sel, :5], how[sel, None], (oc[sel] == 1)[:, None],
                                                    rows[sel, 6:7]], axis=1))
         stats.features = {name: int(c) for name, c in zip(parser.features, feature_counts) if c}
         part_rows, support_rows = part.array(), support.array()
@@ -714,8 +716,8 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
                  seams: dict[int, list[np.ndarray]] | None = None) -> tuple[dict[int, list[np.ndarray]], int]:
     """Closed outer-perimeter paths per printed layer from the perimeter-typed moves.
 
-    `moves` are (k, 7) rows x0 y0 x1 y1 layer extruding outer, in file order (layer: the
-    printed layer's number, see gatekeeper.gcode.layers).
+    `moves` are (k, 7) rows x0 y0 x1 y1 layer how outer, in file order (layer: the
+    printed layer's number, see gatekeeper.gcode.layers; how: 1 extruding, 0 travel, -1 wipe).
 
     A loop opens at an outer- or overhang-typed extruding move and follows every such move
     (extruding or not: a travel inside a loop is a gap in the wall, not the loop's end) until
@@ -725,7 +727,9 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
     when the layer has no outer loop, or when they lie outside all of them. A loop still open when an extrusion starts another layer, or at the end, is closed
     by its chord. A path that jumps (its next move starts elsewhere, because moves of other
     types came between) before it met an outer move was an overhang piece of an inner
-    perimeter: it is dropped. A layer keeps its loops that hold an outer move; a layer with
+    perimeter: it is dropped; after, it ends there (a thin outer piece that the nozzle left,
+    closed by its chord only if back near its start). A wipe (a retracting move over the wall
+    just laid) is not a travel leading into the next loop. A layer keeps its loops that hold an outer move; a layer with
     none (bridged over air: all "Overhang perimeter") keeps its overhang loops under key
     -1 - layer, for `boundary_loops`.
 
@@ -746,7 +750,7 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
     m = np.concatenate(moves).astype(np.float64)
     n = len(m)
     x0, y0, x1, y1 = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
-    ext, outer = m[:, 5] > 0, m[:, 6] > 0
+    ext, wipe, outer = m[:, 5] > 0, m[:, 5] < 0, m[:, 6] > 0
     key = m[:, 4].astype(np.int64)
     seg_len = np.hypot(x1 - x0, y1 - y0)
     jump2 = np.zeros(n)
@@ -788,7 +792,9 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
         # outer-typed travels that lead into this loop (extrusion removed at its start): the loop
         # may come back to where they began instead
         lead = j
-        while lead - 1 >= max(floor, j - 64) and not ext[lead - 1] and key[lead - 1] == key[j] and jump2[lead] <= 1e-12:
+        # (a wipe is not one of them: it retraces the wall before, which the leading travel left)
+        while (lead - 1 >= max(floor, j - 64) and not ext[lead - 1] and not wipe[lead - 1] and key[lead - 1] == key[j]
+               and jump2[lead] <= 1e-12):
             lead -= 1
         # the loop's end is searched in a window that doubles until it holds the end (a closure
         # or a jump) or reaches the layer's cut: first hits in a prefix are the first hits, and
@@ -798,7 +804,12 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
             w_end = min(e, j + 1 + span)
             w = slice(j + 1, w_end)
             cum_outer = np.maximum.accumulate(np.concatenate([[outer[j]], outer[w]]))  # outer met up to and incl. i
-            abandon = (jump2[w] > tol2) & ~cum_outer[:-1]
+            # a jump (moves of other types came between) ends the path: before it met an outer
+            # move it was an overhang piece of an inner perimeter (dropped), after, the wall left
+            # it (a thin piece followed by a travel away), so the jump is no edge of the loop
+            jumped = jump2[w] > tol2
+            abandon = jumped & ~cum_outer[:-1]
+            left = jumped & cum_outer[:-1]
             cum_len = seg_len[j] + np.cumsum(seg_len[w])
             # (w, chain) closes at the start of one of the leading travels
             near_lead = ((x1[w, None] - x0[None, lead:j]) ** 2 + (y1[w, None] - y0[None, lead:j]) ** 2) <= tol2
@@ -812,13 +823,18 @@ def _outer_loops(moves: list[np.ndarray], tol_mm: float,
             closes = (cum_len > 12 * tol_mm) & ~goes_on & ((((x1[w] - x0[j]) ** 2 + (y1[w] - y0[j]) ** 2) <= tol2) | at_lead)
             a = np.flatnonzero(abandon)
             c = np.flatnonzero(closes)
+            lft = np.flatnonzero(left)
             a = int(a[0]) if len(a) else None
             c = int(c[0]) if len(c) else None
-            if a is not None or c is not None or w_end == e:
+            lft = int(lft[0]) if len(lft) else None
+            if a is not None or c is not None or lft is not None or w_end == e:
                 break
             span *= 2
         if a is not None and (c is None or a <= c):
             restart = j + 1 + a  # the move that jumped: a new loop if it extrudes
+        elif lft is not None and (c is None or lft <= c):
+            emit(j, j + lft, True, True)  # open unless it came back to its start (see _closed_loops)
+            restart = j + 1 + lft
         elif c is not None:
             start = lead + int(np.argmax(near_lead[c])) if at_lead[c] else j
             emit(start, j + 1 + c, False, bool(cum_outer[c + 1]))
