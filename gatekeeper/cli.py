@@ -25,7 +25,7 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("gatekeeper.commands.analyze", "analyse a model or G-code file and print the verdict"),
     "watch": ("gatekeeper.commands.watch", "run the daemon: watch a queue folder, judge each job, release or hold it"),
-    "jobs": ("gatekeeper.commands.jobs", "list, show, release, hold, retry, cancel or remove queued jobs"),
+    "jobs": ("gatekeeper.commands.jobs", "list, show, release, hold, retry, cancel or remove queued jobs; stats: held and would-hold rates"),
     "queue": ("gatekeeper.commands.queue", "pause or start the queue"),
     "printer": ("gatekeeper.commands.printer", "talk to a printer: info, print a G-code file, clear the bed"),
     "simulate": ("gatekeeper.commands.simulate", "run a simulated Marlin-like printer on a pseudo-terminal"),

@@ -21,6 +21,9 @@ Example ``gatekeeper.toml``::
 
     [notify]
     webhook = "http://localhost:8080/gatekeeper"
+
+    [policy]
+    mode = "enforce"          # enforce | advisory (judge and report, release all but safety holds)
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ __all__ = [
     "NotifySettings",
     "GcodeSettings",
     "HttpSettings",
+    "PolicySettings",
     "split_listen",
     "load_config",
     "config_from_text",
@@ -171,6 +175,12 @@ class HttpSettings(_Strict):
         return value
 
 
+class PolicySettings(_Strict):
+    """What a hold does: "enforce" holds; "advisory" releases a job held on advice alone (gatekeeper/policy.py)."""
+
+    mode: Literal["enforce", "advisory"] = "enforce"
+
+
 class DaemonConfig(_Strict):
     """Everything `gatekeeper watch` needs; paths in a file are relative to the file's folder."""
 
@@ -184,6 +194,7 @@ class DaemonConfig(_Strict):
     notify: NotifySettings = Field(default_factory=NotifySettings)
     gcode: GcodeSettings = Field(default_factory=GcodeSettings)
     http: HttpSettings = Field(default_factory=HttpSettings)
+    policy: PolicySettings = Field(default_factory=PolicySettings)
     source: str | None = Field(None, exclude=True)  # the file it was read from (not a key of the file)
 
     @property

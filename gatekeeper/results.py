@@ -199,6 +199,7 @@ class RuleResult(_Model):
     passed: bool
     sentence: str
     origins: list[str] = Field(default_factory=list)  # "file:line" of the rule file entries merged into this rule
+    check: str | None = None  # a rule file's check ("watertight"...); None for the built-in checks (gcode.*)
 
 
 class Verdict(_Model):
@@ -207,6 +208,7 @@ class Verdict(_Model):
     warnings: list[str] = Field(default_factory=list)
     rules: list[RuleResult] = Field(default_factory=list)
     rule_files: list[str] = Field(default_factory=list)
+    would_hold: list[str] = Field(default_factory=list)  # advisory mode: the reasons it was released despite
 
 
 class Timings(_Model):

@@ -553,7 +553,7 @@ def evaluate(report: AnalysisReport, rule_set: RuleSet, *, supports: bool = Fals
             sentence += " (printed with supports)"  # the user's --supports is what lowered it
         results.append(RuleResult(name=rule.name, severity=severity, measured=measure.measured,
                                   expected=expectation(rule), passed=passed, sentence=sentence,
-                                  origins=list(rule.origins)))
+                                  origins=list(rule.origins), check=rule.check))
         if not passed:
             (reasons if severity == "hold" else warnings).append(f"{rule.name}: {sentence}")
     return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,

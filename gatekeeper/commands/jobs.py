@@ -1,4 +1,4 @@
-"""`gatekeeper jobs list | show | release | hold | retry | cancel | remove`: a person's view and overrides.
+"""`gatekeeper jobs list | show | stats | release | hold | retry | cancel | remove`: a person's view and overrides.
 
 They act through the queue's journal (never the printer's port); a running daemon picks the
 change up within a tick. `release` requires --reason: every override is journaled with it.
@@ -14,7 +14,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["list", "show", "release", "hold", "retry", "cancel", "remove"])
+    parser.add_argument("action", choices=["list", "show", "stats", "release", "hold", "retry", "cancel", "remove"])
     parser.add_argument("id", nargs="?", type=int, help="job id (all but list)")
     parser.add_argument("--config", metavar="FILE")
     parser.add_argument("--queue", metavar="DIR")
@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="release: send a job that was never analysed, with no checks (journaled as unchecked)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--state", action="append", help="list: only jobs in this state (repeatable)")
+    parser.add_argument("--since", metavar="WHEN", help="stats: from WHEN (7d, 12h, today, 2026-12-01, @UNIX); default: all")
+    parser.add_argument("--until", metavar="WHEN", help="stats: up to WHEN (same forms); default: now")
     from gatekeeper.daemon.job_settings import add_retry_arguments
 
     add_retry_arguments(parser)
@@ -85,8 +87,11 @@ def run(args: argparse.Namespace) -> int:
                 return 0
             print(f"{'ID':>5}  {'STATE':<14} {'DECISION':<8} {'NAME':<24} REASON")
             for job in jobs:
-                print(f"{job.id:>5}  {job.state:<14} {job.decision or '-':<8} {_clip(job.name, 24):<24} "
+                decision = (job.decision or "-") + ("*" if job.would_hold else "")
+                print(f"{job.id:>5}  {job.state:<14} {decision:<8} {_clip(job.name, 24):<24} "
                       f"{_clip(job.reason, 80)}")
+            if any(job.would_hold for job in jobs):
+                print("* released by advisory mode: it would have been held (`gatekeeper jobs show ID` says why)")
             for job in jobs:
                 if (line := _progress_line(queue, job)) is not None:
                     print(f"job {job.id} printing: {line}")
@@ -94,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
             if queue.paused:
                 print("(the queue is paused)")
             return 0
+        if args.action == "stats":
+            from gatekeeper.commands.jobs_stats import print_stats
+
+            return print_stats(queue, args.since, args.until, args.json)
         if args.id is None:
             raise GatekeeperError(f"`gatekeeper jobs {args.action}` needs a job id")
         settings = settings_from_args(args)
@@ -110,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {f.role:<9} {f.name!r} -> {queue.root / job.folder / f.path if job.folder else '(removed)'}")
             for reason in job.reasons:
                 print(f"  reason:   {reason}")
+            for reason in job.would_hold:
+                print(f"  would hold (advisory mode): {reason}")
             for warning in job.warnings:
                 print(f"  warning:  {warning}")
             origin = ((job.resolution or {}).get("sources") or {}).get("profile")

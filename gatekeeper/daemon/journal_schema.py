@@ -75,8 +75,21 @@ class Migration:
     apply: Callable[[sqlite3.Connection], None]
 
 
+def _verdicts_tables(db: sqlite3.Connection) -> None:
+    # one row per judgement the daemon acted on, and its hold reasons: `gatekeeper jobs stats` (daemon/verdicts.py)
+    db.execute("CREATE TABLE verdicts (id INTEGER PRIMARY KEY AUTOINCREMENT, job_id INTEGER NOT NULL, "
+               "at REAL NOT NULL, mode TEXT NOT NULL, decision TEXT NOT NULL, action TEXT NOT NULL)")
+    db.execute("CREATE INDEX verdicts_at ON verdicts(at)")
+    db.execute("CREATE TABLE verdict_reasons (verdict_id INTEGER NOT NULL, rule TEXT NOT NULL, kind TEXT NOT NULL, "
+               "sentence TEXT NOT NULL)")
+    db.execute("CREATE INDEX verdict_reasons_verdict ON verdict_reasons(verdict_id)")
+
+
 # Append a step here (version = the last one + 1) to change the journal.
-MIGRATIONS: tuple[Migration, ...] = ()
+MIGRATIONS: tuple[Migration, ...] = (
+    Migration(2, "verdicts and verdict_reasons: what each judgement held or would have held (jobs stats)",
+              _verdicts_tables),
+)
 
 
 def _latest(migrations: tuple[Migration, ...]) -> int:

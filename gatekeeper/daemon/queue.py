@@ -146,6 +146,7 @@ class JobRecord(_Model):
     decision: Literal["release", "hold"] | None = None
     reasons: list[str] = Field(default_factory=list)  # why it is held / failed / interrupted
     warnings: list[str] = Field(default_factory=list)
+    would_hold: list[str] = Field(default_factory=list)  # advisory mode: the hold reasons it was released despite
     report: str | None = None  # the HTML report (or JSON when HTML was not written), relative to the root
     reports: dict[str, str] = Field(default_factory=dict)  # kind ("json", "html", "png") -> path
     release_mode: str | None = None  # stream | sd | handoff
@@ -176,7 +177,7 @@ _EFFECTIVE_STATE = ("COALESCE((SELECT to_state FROM intents WHERE intents.job_id
 # JobRecord fields kept in the JSON `data` column (the others are columns of their own).
 _DATA_FIELDS = (
     "files", "decision", "reasons", "warnings", "report", "reports", "release_mode",
-    "last_acked", "lines_total", "override", "cancel_requested", "resolution", "settings",
+    "last_acked", "lines_total", "override", "cancel_requested", "resolution", "settings", "would_hold",
 )
 
 
@@ -511,6 +512,21 @@ class Queue:
             self._db.execute("INSERT INTO transitions(job_id, at, from_state, to_state, reason, actor) VALUES(?, ?, ?, ?, ?, ?)",
                              (int(job_id), time.time(), state[0] if state else None, state[0] if state else "?",
                               " ".join(reason.split()), actor))
+
+    def record_verdict(self, job_id: int, *, mode: str, decision: str, action: str, holds: list[dict]) -> None:
+        """Journal one judgement the daemon acted on, for `gatekeeper jobs stats` (daemon/verdicts.py)."""
+        from gatekeeper.daemon.verdicts import insert
+
+        with self._lock:
+            with self._transaction():
+                insert(self._db, job_id, time.time(), mode=mode, decision=decision, action=action, holds=holds)
+
+    def verdict_stats(self, since: float | None = None, until: float | None = None):
+        """verdicts.PeriodStats of the jobs judged in [since, until) (unix times; None: unbounded)."""
+        from gatekeeper.daemon.verdicts import period_stats
+
+        with self._lock:
+            return period_stats(self._db, since, until)
 
     # -- start-up ----------------------------------------------------------------------------
 

@@ -41,6 +41,7 @@ from gatekeeper.daemon.queue import (JobRecord, MoveFailed, Queue, QueueError, S
 from gatekeeper.daemon.watcher import IncomingWatcher
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
 from gatekeeper.errors import ConfigError, GatekeeperError
+from gatekeeper.policy import NOT_READ, SAFETY, Hold, would_hold_line
 
 __all__ = ["Daemon", "MODEL_SUFFIXES", "GCODE_SUFFIXES", "role_of", "no_port_message", "normalise_port"]
 
@@ -360,6 +361,7 @@ class Daemon:
             return
         finally:
             self.watcher.forget(path.name)
+        self._record_verdict(job, "hold", [_unread(reason)])
         self._report(job)
         self._finished(job, logged=True)
 
@@ -395,6 +397,7 @@ class Daemon:
         else:
             self._report(job)
             if job.state == "held":
+                self._record_verdict(job, "hold", [_unread(r) for r in job.reasons])
                 self._finished(job, logged=True)
 
     def _analyse(self) -> None:
@@ -431,6 +434,7 @@ class Daemon:
             gcode_allow=list(cfg.gcode.allow), toolpaths=cfg.analysis.toolpaths, workers=cfg.analysis.workers,
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
             sha256={str(self.queue.file_path(job, f)): f.sha256 for f in job.files if f.role in ("model", "gcode")},
+            policy=cfg.policy.mode,
         )
         self.worker.submit(request)
         self._analysing = job.id
@@ -458,15 +462,28 @@ class Daemon:
         else:
             current = self.queue.get(result.job_id, transitions=False)
             mode = self._mode(current)
+            judged = (f"{would_hold_line(result.would_hold)}. Released anyway (advisory mode)" if result.would_hold
+                      else "judged release")
+            fields["would_hold"] = result.would_hold
             if mode == "handoff":
-                job = self._move(result.job_id, "released", "judged release; handed off (no G-code to send)",
+                job = self._move(result.job_id, "released", f"{judged}; handed off (no G-code to send)",
                                  expect={"analysing"}, decision="release", release_mode=mode, **fields)
             else:
-                job = self._move(result.job_id, "ready", f"judged release; waiting for the printer ({mode})",
+                job = self._move(result.job_id, "ready", f"{judged}; waiting for the printer ({mode})",
                                  expect={"analysing"}, decision="release", release_mode=mode, **fields)
         if job is not None:
+            self._record_verdict(job, "hold" if result.holds else result.decision, result.holds)
             self._report(job, seconds=result.seconds)
             self._finished(job, logged=True)
+
+    def _record_verdict(self, job: JobRecord, decision: str, holds: list[dict]) -> None:
+        """Journal the judgement for `jobs stats`; a failure to do so is logged, never a change of the verdict."""
+        action = {"held": "held", "failed": "failed"}.get(job.state, "released")
+        try:
+            self.queue.record_verdict(job.id, mode=self.config.policy.mode, decision=decision, action=action,
+                                      holds=holds)
+        except Exception as exc:  # noqa: BLE001 - the statistics lose one row; the job's own record stands
+            log.warning("job %d: its verdict could not be added to the statistics: %s", job.id, exc)
 
     def _mode(self, job: JobRecord) -> str:
         has_gcode = job.file("gcode") is not None
@@ -605,6 +622,11 @@ def _check_references(config: DaemonConfig) -> None:
         if missing:
             raise ConfigError(f"rules: no such rule file {missing[0]}", config.source)
         load_rule_set([Path(p) for p in config.rules])
+
+
+def _unread(reason: str) -> dict:
+    """The policy.Hold of a file held without being read (always safety)."""
+    return Hold(NOT_READ, SAFETY, reason).as_dict()
 
 
 def _shown(name: str) -> str:

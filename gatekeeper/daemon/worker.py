@@ -60,6 +60,7 @@ class JudgeRequest:
     display_names: dict = field(default_factory=dict)  # path in the job folder -> the name as dropped
     workers: int | None = None  # processes for the analysis (None: by the model's size and the cores)
     sha256: dict = field(default_factory=dict)  # path -> the SHA-256 recorded at claim: only those bytes are judged
+    policy: str = "enforce"  # [policy] mode: "advisory" releases a job held on advice alone (gatekeeper/policy.py)
 
 
 @dataclass
@@ -72,6 +73,8 @@ class JudgeResult:
     resolution: dict | None = None
     summary: dict = field(default_factory=dict)  # a few figures for the log and the notification
     seconds: float = 0.0
+    holds: list[dict] = field(default_factory=list)  # each hold reason as policy.Hold.as_dict(), in either mode
+    would_hold: list[str] = field(default_factory=list)  # advisory mode: the reasons it was released despite
 
 
 def judge(request: JudgeRequest) -> JudgeResult:
@@ -84,7 +87,9 @@ def judge(request: JudgeRequest) -> JudgeResult:
         result = _judge(request)
         _check_bytes(request, "during the analysis")
     except GatekeeperError as exc:
-        result = JudgeResult(request.job_id, "hold", reasons=[str(exc)])
+        from gatekeeper.policy import error_hold
+
+        result = JudgeResult(request.job_id, "hold", reasons=[str(exc)], holds=[error_hold(exc).as_dict()])
     except MemoryError:
         result = JudgeResult(request.job_id, "failed", reasons=["the analysis ran out of memory"])
     except Exception as exc:  # noqa: BLE001 - the daemon must go on; the job records what broke
@@ -97,6 +102,9 @@ def judge(request: JudgeRequest) -> JudgeResult:
     for path, shown in sorted(request.display_names.items(), key=lambda kv: -len(kv[0])):
         result.reasons = [r.replace(path, shown) for r in result.reasons]
         result.warnings = [w.replace(path, shown) for w in result.warnings]
+        result.would_hold = [w.replace(path, shown) for w in result.would_hold]
+        for hold in result.holds:
+            hold["sentence"] = hold["sentence"].replace(path, shown)
     return result
 
 
@@ -125,6 +133,7 @@ def _judge(request: JudgeRequest) -> JudgeResult:
         homology=request.homology, persistence=request.persistence, units=request.units, up=request.up,
         scale_to_height_mm=request.scale_to_height_mm, allow=tuple(request.gcode_allow), toolpaths=request.toolpaths, workers=request.workers)
     outcome = judge_job(request.model_path, request.gcode_path, options)
+    holds = _apply_policy(outcome, request.policy)
     verdict = outcome.report.verdict
     warnings = list(verdict.warnings)
     if request.gcode_path and choice.profile is None and info is None:
@@ -140,7 +149,22 @@ def _judge(request: JudgeRequest) -> JudgeResult:
         "analysis_s": round(report.timings_s.total, 3),
     }
     return JudgeResult(request.job_id, verdict.decision, reasons=list(verdict.reasons), warnings=warnings,
-                       reports=reports, resolution=report.resolution.model_dump(), summary=summary)
+                       reports=reports, resolution=report.resolution.model_dump(), summary=summary,
+                       holds=[h.as_dict() for h in holds], would_hold=list(verdict.would_hold))
+
+
+def _apply_policy(outcome, mode: str) -> list:
+    """Classify the verdict's reasons (policy.Hold); in advisory mode, release a job held on advice alone."""
+    from gatekeeper.analysis import extent_problems
+    from gatekeeper.policy import advisory_verdict, classify
+
+    report = outcome.report
+    size = list(outcome.unfit) + extent_problems(report.model.bounds_mm, report.resolution)
+    holds = classify(report.verdict, named={sentence: "extent" for sentence in size})
+    released = advisory_verdict(report.verdict, holds) if mode == "advisory" else None
+    if released is not None:
+        outcome.report = report.model_copy(update={"verdict": released})
+    return holds
 
 
 def _write_reports(outcome, request: JudgeRequest, warnings: list[str]) -> dict[str, str]:

@@ -10,6 +10,7 @@ from urllib.parse import quote
 
 from gatekeeper.daemon.queue import JobRecord, Queue
 from gatekeeper.daemon.status import job_progress
+from gatekeeper.policy import would_hold_line
 
 __all__ = ["job_summary", "job_detail", "queue_view", "printer_view", "octoprint_printer", "octoprint_job"]
 
@@ -20,11 +21,16 @@ def _report_urls(job: JobRecord) -> dict[str, str]:
             for kind, path in job.reports.items() if path.startswith("reports/")}
 
 
+def _advisory(job: JobRecord) -> str | None:
+    """The would-hold sentence of a job advisory mode released, else None."""
+    return would_hold_line(job.would_hold) if job.would_hold else None
+
+
 def job_summary(job: JobRecord) -> dict:
     """One row of the queue table: no transitions, no resolution."""
     data = job.model_dump(mode="json", exclude={"transitions", "resolution"})
     data["reason"] = job.reason
-    data["first_reason"] = job.reasons[0] if job.reasons else job.reason
+    data["first_reason"] = job.reasons[0] if job.reasons else _advisory(job) or job.reason
     data["report_urls"] = _report_urls(job)
     return data
 
@@ -35,6 +41,7 @@ def job_detail(queue: Queue, job: JobRecord) -> dict:
     data["reason"] = job.reason
     data["report_urls"] = _report_urls(job)
     data["progress"] = job_progress(queue, job)
+    data["advisory"] = _advisory(job)
     return data
 
 

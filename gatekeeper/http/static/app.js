@@ -104,7 +104,7 @@ function jobRow(job) {
   return el("tr", { "data-job": String(job.id) },
     el("td", {}, el("span", { class: "muted", text: `${job.id} ` }), link),
     el("td", {}, stateBadge(job.state)),
-    el("td", { text: job.decision || "–" }),
+    el("td", { text: job.would_hold && job.would_hold.length ? `${job.decision} (would hold)` : job.decision || "–" }),
     el("td", { class: "reason", text: job.first_reason || "" }),
     el("td", { text: when(job.updated_at) }),
     el("td", {}, thumb));
@@ -157,7 +157,8 @@ async function refreshJob() {
   const job = await api("GET", `/api/jobs/${jobId()}`);
   document.title = `${job.name} — gatekeeper`;
   $("job-title").replaceChildren(el("span", { class: "muted", text: `job ${job.id} ` }), job.name, " ", stateBadge(job.state));
-  $("job-reason").textContent = job.reason;
+  // an advisory release keeps saying what would have held it once the job has moved on (printing, done)
+  $("job-reason").textContent = job.advisory && !job.reason.includes(job.advisory) ? `${job.reason} — ${job.advisory}` : job.reason;
   $("job-progress").hidden = !job.progress;
   $("job-progress").textContent = progressText(job.progress);
   const report = $("report");
