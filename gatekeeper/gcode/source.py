@@ -420,10 +420,11 @@ class ToolpathSource:
             off = self._part_offsets
             if 0 <= k < len(off) - 1:
                 seg = np.asarray(self._part_rows[off[k] : off[k + 1]], dtype=np.float64)
-                pts = self._sample(seg)
-                col = np.clip(np.floor((pts[:, 0] - self.bounds_mm[0, 0]) / self.xy_mm).astype(np.int64), 0, nx - 1)
-                row = np.clip(np.floor((pts[:, 1] - self.bounds_mm[0, 1]) / self.xy_mm).astype(np.int64), 0, ny - 1)
-                image[row * nx + col] = True
+                for x, y in self._sample_lanes(seg):
+                    # truncation, not floor: the same cells once clipped at 0, and one pass fewer
+                    col = np.clip(((x - self.bounds_mm[0, 0]) / self.xy_mm).astype(np.int64), 0, nx - 1)
+                    row = np.clip(((y - self.bounds_mm[0, 1]) / self.xy_mm).astype(np.int64), 0, ny - 1)
+                    image[row * nx + col] = True
                 image[supercover_cells(np.concatenate([seg[:, :4], self._seams(k)]), self.bounds_mm[0, :2],
                                        self.xy_mm, nx, ny)] = True
             if len(self._cells_cache) >= _CACHE_LAYERS:
@@ -453,12 +454,23 @@ class ToolpathSource:
         +-(w/2 - BEAD_INSET_CELLS r) (r the cell size): every cell the bead covers (by more
         than that inset) receives a point, so solid infill, wide first layers and beads that
         touch rasterise without false air between them, while a real gap wider than a cell
-        (a missing segment) stays open.
+        (a missing segment) stays open. The points come lane by lane (`_sample_lanes`).
+        """
+        lanes = list(self._sample_lanes(seg))
+        if not lanes:
+            return np.zeros((0, 2))
+        return np.column_stack([np.concatenate([x for x, _ in lanes]), np.concatenate([y for _, y in lanes])])
 
-        O(p): one repeat and one interpolation over all segments at once.
+    def _sample_lanes(self, seg: np.ndarray):
+        """Yield (x, y) float64 arrays: the sample points of lane j of every bead with more than
+        j lanes, for j = 0, 1, ... (see `_sample`).
+
+        O(p): the points along the first lane are computed once, with one repeat per
+        per-segment value; lane j adds j times the step across. (The lanes share the
+        along-part, so a point is base + along * step + lane * across, summed in that order.)
         """
         if not len(seg):
-            return np.zeros((0, 2))
+            return
         seg = np.asarray(seg, dtype=np.float64)
         p0 = seg[:, 0:2]
         d = seg[:, 2:4] - p0
@@ -474,17 +486,20 @@ class ToolpathSource:
         base = p0 - normal * half[:, None]
         along_step = d / n[:, None]
         across_step = normal * (2 * half / np.maximum(lanes - 1, 1))[:, None]
-        reps = (n + 1) * lanes
-        # Per-segment values expanded with np.repeat (a sequential copy) and one coordinate at
-        # a time, not gathered as (p, 2) rows through a segment index: the same points, in
-        # about half the time (20.8 M points for bench_gcode's 17.6 MB job).
-        local = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
-        along, lane = np.divmod(local, np.repeat(lanes, reps))
-        out = np.empty((len(local), 2))
-        for axis in range(2):
-            out[:, axis] = (np.repeat(base[:, axis], reps) + np.repeat(along_step[:, axis], reps) * along
-                            + np.repeat(across_step[:, axis], reps) * lane)
-        return out
+        reps = n + 1
+        along = np.arange(int(reps.sum())) - np.repeat(np.cumsum(reps) - reps, reps)
+        first = [np.repeat(base[:, axis], reps) + np.repeat(along_step[:, axis], reps) * along for axis in range(2)]
+        for j in range(int(lanes.max())):
+            if j == 0:
+                yield first[0], first[1]
+                continue
+            more = lanes > j
+            if more.all():
+                yield tuple(first[axis] + np.repeat(across_step[:, axis] * j, reps) for axis in range(2))
+            else:
+                keep = np.repeat(more, reps)
+                yield tuple(np.compress(keep, first[axis]) + np.repeat(across_step[more, axis] * j, reps[more])
+                            for axis in range(2))
 
     def _count_points(self, rows: np.ndarray) -> int:
         if not len(rows):
@@ -654,11 +669,12 @@ def even_odd_mask(loops: list[np.ndarray], xs: np.ndarray, ys: np.ndarray, rule:
     dy = p1[e, 1] - p0[e, 1]
     x = p0[e, 0] + (y - p0[e, 1]) * (p1[e, 0] - p0[e, 0]) / dy
     cols = np.searchsorted(xs, x, side="right")  # cells from here on have the crossing to their left
-    toggles = np.zeros((ny, nx + 1), np.int32)
+    flat = rows * (nx + 1) + cols
+    # bincount, not np.add.at: the same integer sums, several times faster
     if rule == "nonzero":
-        np.add.at(toggles, (rows, cols), np.where(dy > 0, 1, -1).astype(np.int32))
-        return np.cumsum(toggles[:, :nx], axis=1) != 0
-    np.add.at(toggles, (rows, cols), 1)
+        toggles = np.bincount(flat, weights=np.where(dy > 0, 1.0, -1.0), minlength=ny * (nx + 1))
+        return np.cumsum(toggles.astype(np.int32).reshape(ny, nx + 1)[:, :nx], axis=1) != 0
+    toggles = np.bincount(flat, minlength=ny * (nx + 1)).astype(np.int32).reshape(ny, nx + 1)
     return (np.cumsum(toggles[:, :nx], axis=1) % 2).astype(bool)
 
 
