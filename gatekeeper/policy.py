@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 
 from gatekeeper.results import RuleResult, Verdict
 
-__all__ = ["ADVICE", "SAFETY", "SAFETY_RULE_CHECKS", "NOT_READ", "Hold", "kind_of", "classify", "error_hold",
+__all__ = ["ADVICE", "SAFETY", "SAFETY_RULE_CHECKS", "NOT_READ", "RELEASE_CHECK", "Hold", "kind_of", "classify", "error_hold",
            "advisory_verdict", "would_hold_line"]
 
 ADVICE, SAFETY = "advice", "safety"
@@ -25,6 +25,7 @@ ADVICE, SAFETY = "advice", "safety"
 SAFETY_RULE_CHECKS = frozenset({"build_volume"})
 OTHER = "other"  # the rule key of a reason no rule result explains
 NOT_READ = "not read"  # the rule key of a file held unread (a link, a FIFO, too large, unreadable)
+RELEASE_CHECK = "release check"  # the rule key of a hold just before sending (another printer, changed bytes)
 # The rule key of a job the judging stopped with an error, by the error's class (its first match up the MRO).
 _ERROR_RULES = {"BytesChanged": "changed after claim", "NotRegularFile": NOT_READ, "GcodeError": "bad G-code",
                 "ModelError": "bad model", "RulesError": "bad rule file", "ProfileError": "bad profile",

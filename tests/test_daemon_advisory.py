@@ -105,3 +105,15 @@ def test_advisory_mode_still_holds_a_hotend_above_the_profiles_limit(tmp_path, l
     assert (stats["held"], stats["would_hold"]) == (1, 0)
     kinds = {r["rule"]: (r["kind"], r["held"]) for r in stats["reasons"]}
     assert kinds["gcode.hotend_temperature"] == ("safety", 1) and kinds["watertight"] == ("advice", 1)
+
+
+def test_advisory_mode_still_holds_a_job_for_another_printer_just_before_sending(tmp_path, leaky_box, capsys):
+    printer, port = new_sim()
+    root = tmp_path / "queue"
+    drop(root, "typed box.gcode", leaky_box)
+    job = run_once(make_config(root, port, policy=ADVISORY, printer={"machine_type": "Prusa-MK4"}))[0]
+    assert job.state == "held" and "MACHINE_TYPE" in job.reason and job_lines(printer.executed) == []
+    assert job.would_hold[0].startswith("watertight: ")  # judged and released by advisory mode first
+    stats = _stats(root, capsys)
+    assert (stats["judged"], stats["held"], stats["would_hold"]) == (1, 1, 0)  # its last verdict: held
+    assert [(r["rule"], r["kind"], r["held"]) for r in stats["reasons"]] == [("release check", "safety", 1)]

@@ -41,7 +41,7 @@ from gatekeeper.daemon.queue import (JobRecord, MoveFailed, Queue, QueueError, S
 from gatekeeper.daemon.watcher import IncomingWatcher
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
 from gatekeeper.errors import ConfigError, GatekeeperError
-from gatekeeper.policy import NOT_READ, SAFETY, Hold, would_hold_line
+from gatekeeper.policy import NOT_READ, RELEASE_CHECK, SAFETY, Hold, would_hold_line
 
 __all__ = ["Daemon", "MODEL_SUFFIXES", "GCODE_SUFFIXES", "role_of", "no_port_message", "normalise_port"]
 
@@ -205,7 +205,7 @@ class Daemon:
         if cfg.http.listen:
             self._start_http()
         self.notifier = Notifier(cfg.notify, self.queue.root)
-        self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._finished, profile=cfg.profile)
+        self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._printer_finished, profile=cfg.profile)
         self._status = StatusPublisher(self.queue.root, self.runner)
         self._recover()
         if self._own_worker:
@@ -582,6 +582,12 @@ class Daemon:
         if not logged:
             log.info("job %d %s: %s — %s", job.id, _shown(job.name), job.state, _shown(job.reason))
         self.notifier.notify(job)
+
+    def _printer_finished(self, job: JobRecord) -> None:
+        """The printer thread ended a job; one it held before sending (another printer, changed bytes) is a safety hold."""
+        if job.state == "held":
+            self._record_verdict(job, "hold", [Hold(RELEASE_CHECK, SAFETY, r).as_dict() for r in job.reasons])
+        self._finished(job)
 
     def _report(self, job: JobRecord, seconds: float | None = None) -> None:
         took = f" ({seconds:.2f} s)" if seconds is not None else ""
