@@ -131,7 +131,9 @@ class AnalysisSettings(_Strict):
 class NotifySettings(_Strict):
     command: str | list[str] | None = None  # run with the job summary JSON on stdin
     webhook: str | None = None  # HTTP POST (multipart: summary JSON + report PNG)
-    on: list[Literal["held", "failed", "interrupted", "cancelled", "released", "done", "awaiting_clear"]] = Field(
+    # "would_hold": a job advisory mode released although it would have been held ([policy])
+    on: list[Literal["held", "failed", "interrupted", "cancelled", "released", "done", "awaiting_clear",
+                     "would_hold"]] = Field(
         default_factory=lambda: ["held", "failed", "interrupted"]
     )
     timeout_s: float = Field(10.0, gt=0, le=MAX_WAIT_S)

@@ -60,7 +60,9 @@ def test_advisory_mode_streams_a_leaky_job_that_enforce_mode_holds(tmp_path, lea
     printer, port = new_sim()
     advisory = tmp_path / "advisory"
     commands = gcode_commands(drop(advisory, "leaky box.gcode", leaky_box))
-    job = run_once(make_config(advisory, port, policy=ADVISORY))[0]
+    notified = tmp_path / "notified.jsonl"
+    hook = {"command": ["sh", "-c", f"cat >> '{notified}'; echo >> '{notified}'"], "on": ["held", "would_hold"]}
+    job = run_once(make_config(advisory, port, policy=ADVISORY, notify=hook))[0]
     assert job.state == "awaiting_clear" and job.decision == "release" and job.reasons == []
     assert job.would_hold == held.reasons  # the same judgement, released
     assert_streamed_exactly_once(printer.executed, commands)
@@ -70,9 +72,12 @@ def test_advisory_mode_streams_a_leaky_job_that_enforce_mode_holds(tmp_path, lea
     report = json.loads((advisory / job.reports["json"]).read_text())
     assert report["verdict"]["decision"] == "release" and report["verdict"]["would_hold"] == held.reasons
     assert report["verdict"]["warnings"][0] == line
-    assert line in (advisory / job.reports["html"]).read_text().replace("&#x27;", "'")
+    page = (advisory / job.reports["html"]).read_text().replace("&#x27;", "'")
+    assert f"<p>{line}</p></header>" in page  # the page's summary line, not "every rule passed"
 
     assert job_summary(job)["first_reason"] == line  # the web page's queue table
+    sent = [json.loads(text) for text in notified.read_text().splitlines() if text.strip()]
+    assert [(n["state"], n["would_hold"]) for n in sent] == [("ready", held.reasons)]  # once, as it was judged
 
     assert main(["jobs", "list", "--queue", str(advisory)]) == 0
     assert re.search(r"^ +1  awaiting_clear +release\* +leaky box ", capsys.readouterr().out, re.M)

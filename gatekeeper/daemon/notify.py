@@ -40,6 +40,7 @@ def job_summary(job: JobRecord, queue_root: Path) -> dict:
         "reason": job.reason,
         "reasons": job.reasons,
         "warnings": job.warnings,
+        "would_hold": job.would_hold,
         "files": [f.name for f in job.files if f.role != "duplicate"],
         "last_acked": job.last_acked,
         "report": None if job.report is None else str(queue_root / job.report),
@@ -63,7 +64,9 @@ class Notifier:
         return self.enabled and state in self.settings.on
 
     def notify(self, job: JobRecord) -> None:
-        if not self.wants(job.state):
+        # an advisory release is announced once, as it is judged (ready, or released by handoff)
+        would_hold = bool(job.would_hold) and job.state in ("ready", "released") and self.wants("would_hold")
+        if not (self.wants(job.state) or would_hold):
             return
         thread = threading.Thread(target=self._send, args=(job,), name=f"notify-{job.id}", daemon=True)
         thread.start()

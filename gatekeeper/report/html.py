@@ -275,6 +275,7 @@ def render_html(outcome, **limits) -> str:
         '<section id="views"><p>No layer topology: the job was judged before any layer was made '
         "(see the verdict).</p></section>")
     summary = (report.verdict.reasons[0] if report.verdict.reasons else
+               report.verdict.warnings[0] if report.verdict.would_hold else  # advisory mode's would-hold sentence
                "every rule passed" if report.verdict.rules else "the default checks passed")
     script = _asset("report.js")
     # only the page's own script may run (its hash), so even an injected <script> would not

@@ -203,7 +203,8 @@ def render_png(outcome) -> np.ndarray:
     img = np.full((HEIGHT, WIDTH, 3), 245, dtype=np.uint8)
     banner = _HOLD if verdict.decision == "hold" else _RELEASE
     img[:44] = banner
-    _text(img, 12, 8, f"{verdict.decision.upper()}  {Path(report.model.path).name}", (255, 255, 255), scale=4,
+    decision = verdict.decision.upper() + (" (ADVISORY)" if verdict.would_hold else "")  # held in enforce mode
+    _text(img, 12, 8, f"{decision}  {Path(report.model.path).name}", (255, 255, 255), scale=4,
           max_width=WIDTH - 24)
     reason = verdict.reasons[0] if verdict.reasons else (verdict.warnings[0] if verdict.warnings else
                                                          "every check passed")
