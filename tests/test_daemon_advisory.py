@@ -5,7 +5,8 @@ The job is the corpus 20 mm box sliced by PrusaSlicer (defaults) with a 3 mm str
 perimeter removed on layers 40-42 (tests/slicers/defects.py): a true leak that enforce mode holds.
 Advisory mode streams it to the printer, says in the journal and the reports that it would have been
 held and why, and `jobs stats` counts it under "watertight"; a safety reason (a hotend temperature
-above the profile's limit) is held in advisory mode too.
+above the profile's limit, another printer than the G-code's) is held in advisory mode too. An upload
+over the OctoPrint API, as PrusaSlicer sends it, shows the would-hold in the API.
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ import slicing  # noqa: E402
 from gatekeeper.cli import main  # noqa: E402
 from gatekeeper.config import PolicySettings  # noqa: E402
 from gatekeeper.http.views import job_summary  # noqa: E402
+from http_helpers import call, multipart, wait_long, web_daemon  # noqa: E402
 from test_daemon_helpers import assert_streamed_exactly_once, drop, gcode_commands, job_lines, make_config, new_sim, \
-    run_once  # noqa: E402
+    queue_jobs, run_once  # noqa: E402
 
 pytestmark = pytest.mark.corpus  # the corpus 20 mm box
 ADVISORY = PolicySettings(mode="advisory")
@@ -122,3 +124,22 @@ def test_advisory_mode_still_holds_a_job_for_another_printer_just_before_sending
     stats = _stats(root, capsys)
     assert (stats["judged"], stats["held"], stats["would_hold"]) == (1, 1, 0)  # its last verdict: held
     assert [(r["rule"], r["kind"], r["held"]) for r in stats["reasons"]] == [("release check", "safety", 1)]
+
+
+def test_an_upload_as_from_prusaslicer_is_released_in_advisory_mode_and_the_api_says_it_would_hold(tmp_path,
+                                                                                                   leaky_box):
+    root = tmp_path / "queue"
+    with web_daemon(root, policy=ADVISORY) as (running, base, key):
+        body, ctype = multipart([('form-data; name="file"; filename="leaky box.gcode"',
+                                  {"Content-Type": "application/octet-stream"}, leaky_box.encode())])
+        reply = call(base, "POST", "/api/files/local", body=body, headers={"Content-Type": ctype, "X-Api-Key": key})
+        assert reply.status == 201
+        job = wait_long(lambda: next((j for j in queue_jobs(root) if j.state == "awaiting_clear"), None),
+                        what="the upload judged and printed")
+        row = next(r for r in call(base, "GET", "/api/queue").json()["jobs"] if r["id"] == job.id)
+        detail = call(base, "GET", f"/api/jobs/{job.id}").json()
+    line = f"advisory mode: this job would have been held: {job.would_hold[0]}"
+    assert job.would_hold[0].startswith("watertight: air inside reaches the outside")
+    assert row["would_hold"] == job.would_hold and row["first_reason"] == line
+    assert detail["advisory"] == line and detail["state"] == "awaiting_clear"
+    assert job_lines(running.printer.executed)  # the printer received the job

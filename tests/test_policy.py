@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
+from gatekeeper.config import config_from_text
 from gatekeeper.daemon.job_bytes import BytesChanged
-from gatekeeper.errors import GcodeError, ModelError
+from gatekeeper.errors import ConfigError, GcodeError, ModelError
 from gatekeeper.policy import ADVICE, SAFETY, Hold, advisory_verdict, classify, error_hold, would_hold_line
 from gatekeeper.results import RuleResult, Verdict
 
@@ -64,3 +67,10 @@ def test_errors_are_safety_named_by_their_class():
                                                                               "a.gcode: line 3 is not UTF-8")
     assert error_hold(ModelError("truncated")).rule == "bad model"
     assert error_hold(RuntimeError("x")).rule == "bad input"
+
+
+def test_the_mode_is_enforce_unless_the_config_says_advisory():
+    assert config_from_text("").policy.mode == "enforce"
+    assert config_from_text('[policy]\nmode = "advisory"\n').policy.mode == "advisory"
+    with pytest.raises(ConfigError, match=r"^c.toml: line 2: policy.mode: Input should be 'enforce' or 'advisory'"):
+        config_from_text('[policy]\nmode = "warn"\n', source="c.toml")
