@@ -84,7 +84,8 @@ def test_advisory_mode_streams_a_leaky_job_that_enforce_mode_holds(tmp_path, lea
     assert main(["jobs", "list", "--queue", str(advisory)]) == 0
     assert re.search(r"^ +1  awaiting_clear +release\* +leaky box ", capsys.readouterr().out, re.M)
     assert main(["jobs", "show", str(job.id), "--queue", str(advisory)]) == 0
-    assert f"would hold (advisory mode): {held.reasons[0]}" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert f"would hold (advisory mode): {held.reasons[0]}" in shown and "warning:  advisory mode" not in shown
     stats = _stats(advisory, capsys, "--since", "1h")
     assert (stats["judged"], stats["would_hold"], stats["held"], stats["modes"]) == (1, 1, 0, {"advisory": 1})
     assert stats["reasons"] == [{"rule": "watertight", "kind": "advice", "held": 0, "would_hold": 1, "rate": 1.0}]
@@ -94,7 +95,7 @@ def test_advisory_mode_streams_a_leaky_job_that_enforce_mode_holds(tmp_path, lea
     assert main(["jobs", "stats", "--queue", str(advisory)]) == 0
     text = capsys.readouterr().out
     assert re.search(r"^watertight +advice +0 +1 +100\.0 %$", text, re.M), text
-    assert "would-hold rate 100.0 %" in text
+    assert "would-hold rate 100.0 %, hold rate 0.0 %, together 100.0 % (what enforce mode would have held)" in text
 
 
 def test_advisory_mode_still_holds_a_hotend_above_the_profiles_limit(tmp_path, leaky_box, capsys):

@@ -77,3 +77,25 @@ def test_stats_take_the_period_from_since_and_until(tmp_path, capsys):
     queue.close()
     assert main(["jobs", "stats", "--queue", str(tmp_path / "q"), "--since", "7d", "--until", "8d"]) == 2
     assert "--until 8d is not after --since 7d" in capsys.readouterr().err
+
+
+def test_watch_in_advisory_mode_from_the_config_file_then_stats(tmp_path, capsys):
+    from gatekeeper.samples import write_samples
+    from test_daemon_helpers import queue_jobs
+
+    root = tmp_path / "queue"
+    write_samples(root / "incoming")  # the demo's parts, made in code: a good bracket, a leaky box, an island
+    config = tmp_path / "gatekeeper.toml"
+    config.write_text('[resolution]\nlayer_height_mm = 0.5\nxy_mm = 0.5\n[watch]\nsettle_s = 0\npairing_wait_s = 0.5\n'
+                      '[policy]\nmode = "advisory"\n')
+    assert main(["watch", "--config", str(config), "--queue", str(root), "--port", "sim://", "--once"]) == 0
+    jobs = {j.name: j for j in queue_jobs(root)}
+    assert {name: j.state for name, j in jobs.items()} == {"good": "awaiting_clear", "leaky": "released",
+                                                          "island": "released"}  # models alone: handed off
+    assert jobs["good"].would_hold == [] and jobs["leaky"].would_hold[0].startswith("watertight: ")
+    assert jobs["island"].would_hold[0].startswith("no islands: ")
+    capsys.readouterr()
+    assert main(["jobs", "stats", "--queue", str(root), "--since", "1h", "--json"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert (stats["judged"], stats["released"], stats["would_hold"], stats["modes"]) == (3, 1, 2, {"advisory": 3})
+    assert {(r["rule"], r["would_hold"]) for r in stats["reasons"]} == {("watertight", 1), ("no islands", 1)}

@@ -110,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
             raise GatekeeperError(f"{settings.flags()}: analysis settings apply to `gatekeeper jobs retry`, "
                                   f"not to {args.action}")
         if args.action == "show":
+            from gatekeeper.policy import would_hold_line
+
             job = queue.get(args.id)
             if args.json:
                 print(job.model_dump_json(indent=2))
@@ -122,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
             for reason in job.would_hold:
                 print(f"  would hold (advisory mode): {reason}")
             for warning in job.warnings:
-                print(f"  warning:  {warning}")
+                if not (job.would_hold and warning == would_hold_line(job.would_hold)):  # said just above
+                    print(f"  warning:  {warning}")
             origin = ((job.resolution or {}).get("sources") or {}).get("profile")
             if origin or (job.resolution or {}).get("profile"):  # no profile: the generic defaults
                 print(f"  profile:  {job.resolution.get('profile') or 'generic'}" + (f" ({origin})" if origin else ""))

@@ -70,8 +70,11 @@ def print_stats(queue, since: str | None, until: str | None, as_json: bool) -> i
         return 0
     print(f"  released {stats.released}, held {stats.held}, would have been held {stats.would_hold} "
           f"(advisory mode released them), failed {stats.failed}")
-    print(f"  would-hold rate {100 * stats.would_hold / stats.judged:.1f} %, "
-          f"hold rate {100 * stats.held / stats.judged:.1f} %")
+    def share(n: int) -> str:
+        return f"{100 * n / stats.judged:.1f} %"
+
+    print(f"  would-hold rate {share(stats.would_hold)}, hold rate {share(stats.held)}, together "
+          f"{share(stats.would_hold + stats.held)} (what enforce mode would have held)")
     if stats.reasons:
         width = max(24, *(len(r.rule) for r in stats.reasons))
         print(f"\n{'REASON':<{width}} {'KIND':<8} {'HELD':>5} {'WOULD HOLD':>11} {'RATE':>8}")
