@@ -74,3 +74,26 @@ def test_the_mode_is_enforce_unless_the_config_says_advisory():
     assert config_from_text('[policy]\nmode = "advisory"\n').policy.mode == "advisory"
     with pytest.raises(ConfigError, match=r"^c.toml: line 2: policy.mode: Input should be 'enforce' or 'advisory'"):
         config_from_text('[policy]\nmode = "warn"\n', source="c.toml")
+
+
+def _judge(tmp_path, policy: str, **resolution):
+    from gatekeeper.daemon.worker import JudgeRequest, judge
+    from gatekeeper.samples import leaky_box
+
+    model = tmp_path / "box.stl"
+    leaky_box().export(model)
+    return judge(JudgeRequest(job_id=1, name="box", model_path=str(model), gcode_path=None, profile="generic",
+                              reports_prefix=str(tmp_path / "reports" / "box"), reports=["json"], policy=policy,
+                              cli_resolution={"layer_height_mm": 0.5, "xy_mm": 0.5, **resolution}))
+
+
+def test_the_worker_releases_advice_in_advisory_mode_and_holds_a_model_too_large(tmp_path):
+    enforce = _judge(tmp_path, "enforce")
+    assert enforce.decision == "hold" and enforce.would_hold == []
+    assert [(h["rule"], h["kind"]) for h in enforce.holds] == [("watertight", ADVICE)]
+    advisory = _judge(tmp_path, "advisory")
+    assert advisory.decision == "release" and advisory.reasons == [] and advisory.would_hold == enforce.reasons
+    assert advisory.holds == enforce.holds and advisory.warnings[0] == would_hold_line(enforce.reasons)
+    too_large = _judge(tmp_path, "advisory", build_volume_mm=[10.0, 10.0, 10.0])
+    assert too_large.decision == "hold" and too_large.would_hold == []
+    assert [(h["rule"], h["kind"]) for h in too_large.holds][0] == ("extent", SAFETY), too_large.holds
