@@ -30,7 +30,6 @@ import numpy as np
 from gatekeeper.errors import GcodeError
 from gatekeeper.gcode import layers as printed
 from gatekeeper.gcode.layers import LAYER_MEET_TOL_MM, PrintedLayers
-from gatekeeper.gcode.markerless import apart_on_the_bed
 from gatekeeper.gcode.beads import BeadWidths
 from gatekeeper.gcode.parse import EXTRUDE_EPS, GcodeParser, MoveBlock, feature_class, perimeter_class, read_settings
 
@@ -241,7 +240,10 @@ class ToolpathSource:
         if stats.part_segments == 0:
             raise GcodeError("no extrusion of the part: the G-code lays no material (only travel, or only skirt/support)", path)
         if not parser.summary.layer_markers and len(parser.features) == 1:
-            # no markers of any kind: skirt and purge lines are found by their shape
+            # no markers of any kind: skirt and purge lines are found by their shape (imported
+            # here: its labeller is not needed by files with markers)
+            from gatekeeper.gcode.markerless import apart_on_the_bed
+
             ids, pre = printed.from_moves(np.asarray(part_rows[:, 4], np.float64))
             apart = apart_on_the_bed(part_rows, ids, pre.top_mm, xy_mm)
             if apart.any():
