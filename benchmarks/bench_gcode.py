@@ -1,7 +1,12 @@
 """Benchmark of the G-code path: lines parsed and analysed per second, against reading the file.
 
-    python benchmarks/bench_gcode.py [--size-mb 20] [--repeat 3] [--gcode PATH ...] [--keep]
-                                     [--before REF] [--octoprint PYTHON]
+    python benchmarks/bench_gcode.py [--size-mb 20] [--repeat 3] [--gcode PATH ...] [--job NAME ...]
+                                     [--keep] [--before REF | --before-src DIR] [--octoprint PYTHON]
+
+The issue-13 figures in one command (whole processes only, a summary line per file):
+
+    python benchmarks/bench_gcode.py --whole-only --repeat 3 --job nefertiti-0.2mm --job nefertiti-50mb \
+        --before-src CCEAD3A_CHECKOUT --octoprint OCTOPRINT_VENV/bin/python
 
 Generates a typical sliced G-code of about --size-mb MB (gatekeeper.gcode.synth: a ring with
 two perimeters, 15 % style infill, solid top/bottom, PrusaSlicer markers and config block),
@@ -41,11 +46,18 @@ peak RSS of the process), with the issue-13 targets:
   else $GATEKEEPER_BENCH_OCTOPRINT, else .cache/venv-octoprint/bin/python; OctoPrint's pins
   clash with ours, so never this venv): gatekeeper must be at least 1.5x faster;
 - peak memory under 1 GiB for a file of 50 MB or more.
+
+--job NAME (repeatable) names a real job of the benchmark: a corpus model sliced by
+PrusaSlicer with stated options (JOBS below), sliced once into the slicer cache
+(``$GATEKEEPER_SLICER_CACHE``/bench, else .cache/slicers/bench) and reused. Before timing,
+each gatekeeper checkout is byte-compiled (as pip does on install): an environment with
+PYTHONDONTWRITEBYTECODE set would otherwise recompile every module in every run.
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import subprocess
 import sys
@@ -61,6 +73,14 @@ TARGET_VS_BEFORE = 1.3  # at most this many times the before time
 TARGET_VS_OCTOPRINT = 1.5  # at least this many times faster than OctoPrint's analysis
 PEAK_LIMIT_BYTES = 1 << 30  # for a file of PEAK_FILE_BYTES or more
 PEAK_FILE_BYTES = 50_000_000
+# named real jobs: (model name, corpus file) fitted as tests/slicers fits it, and PrusaSlicer's options
+JOBS = {
+    # the issue's "14 MB PrusaSlicer file (a large corpus model sliced at 0.2 mm)": 15.1 MB
+    "nefertiti-0.2mm": (("nefertiti", "c3d__nefertiti.obj"), ["--layer-height", "0.2", "--nozzle-diameter", "0.4", "--scale", "155%"]),
+    # the 50 MB file of the peak-memory target: 50.0 MB
+    "nefertiti-50mb": (("nefertiti", "c3d__nefertiti.obj"), ["--layer-height", "0.05", "--first-layer-height", "0.2",
+                                              "--nozzle-diameter", "0.4", "--scale", "150%"]),
+}
 
 
 def make_gcode(path: Path, size_mb: float) -> Path:
@@ -161,6 +181,33 @@ def before_checkout(ref: str, into: Path) -> Path | None:
     return into
 
 
+def job_gcode(name: str) -> Path:
+    """The G-code of the named job (JOBS), sliced by prusa-slicer once and cached."""
+    (model, model_file), options = JOBS[name]
+    sys.path.insert(0, str(ROOT / "tests" / "slicers"))
+    import slicing  # the test bed's corpus location, fit and cache (tests/slicers/slicing.py)
+
+    out = slicing.CACHE / "bench" / f"{name}.gcode"
+    if out.is_file():
+        return out
+    mesh = slicing.fitted_mesh(slicing.Model(model, f"corpus:{model_file}"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".part.gcode")
+    cmd = ["prusa-slicer", "--export-gcode", *options, str(mesh), "--output", str(tmp)]
+    print(f"slicing {name}: {' '.join(cmd[:-3])} <fitted {model_file}>")
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    os.replace(tmp, out)
+    return out
+
+
+def loadavg() -> str:
+    """The 1, 5 and 15 minute load averages (quoted with every figure: the machine is shared)."""
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
 def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint: Path | None, ref: str) -> None:
     """Time gatekeeper, gatekeeper at `ref` and OctoPrint's analysis as whole processes on each file."""
     analyze = [sys.executable, "-m", "gatekeeper", "analyze", "-q"]
@@ -170,11 +217,15 @@ def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint
     if octoprint is not None:
         runners.append(("OctoPrint", [str(octoprint), "-m", "octoprint", "analysis", "gcode", "--throttle=0"], None))
     for name, cmd, cwd in runners:
+        if name != "OctoPrint":  # bytecode as an installed package has it (not counted in any run)
+            compileall.compile_dir(str(Path(cwd) / "gatekeeper"), quiet=1)
         probe = "octoprint" if name == "OctoPrint" else "gatekeeper"
         where = subprocess.run([cmd[0], "-c", f"import {probe}; print({probe}.__version__, {probe}.__file__)"],
                                cwd=cwd, capture_output=True, text=True).stdout.strip()
         print(f"{name}: {where}")
+    summary = []
     for path in paths:
+        load_before = loadavg()
         best: dict[str, list] = {name: [float("inf"), float("inf"), 0, ""] for name, _, _ in runners}
         for _ in range(repeat):  # in turn within each repeat: a burst of load hits every runner alike
             for name, cmd, cwd in runners:
@@ -182,11 +233,13 @@ def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint
                 row = best[name]
                 row[0], row[1], row[2], row[3] = min(row[0], wall), min(row[1], cpu_s), max(row[2], peak), last
         size = os.path.getsize(path)
-        print(f"\n{Path(path).name} ({size / 1e6:.1f} MB), whole process, best of {repeat}:")
+        load = f"load {load_before} before, {loadavg()} after"
+        print(f"\n{Path(path).name} ({size / 1e6:.1f} MB), whole process, best of {repeat} ({load}):")
         print(f"{'':22s} {'wall s':>8s} {'CPU s':>8s} {'peak MiB':>9s}  last line")
         for name, (wall, cpu_s, peak, last) in best.items():
             print(f"{name:22s} {wall:8.2f} {cpu_s:8.2f} {peak / 2**20:9.0f}  {last[:70]}")
         now = best["gatekeeper"]
+        row_ratios: dict[str, tuple[float, float, bool]] = {}
         for name, limit, label in ((f"before ({ref})", TARGET_VS_BEFORE, "of the before time"),
                                    ("OctoPrint", TARGET_VS_OCTOPRINT, "times faster than OctoPrint")):
             if name not in best:
@@ -198,9 +251,31 @@ def whole_process(paths: list[Path], repeat: int, before: Path | None, octoprint
             wall_r, cpu_r = slow[0] / fast[0], slow[1] / fast[1]
             ok = wall_r >= limit if name == "OctoPrint" else wall_r <= limit
             print(f"  {wall_r:.2f}x wall, {cpu_r:.2f}x CPU {label} (target {limit}x): {'met' if ok else 'NOT met'}")
+            row_ratios[name] = (wall_r, cpu_r, ok)
         if size >= PEAK_FILE_BYTES:
             print(f"  peak {now[2] / 2**20:.0f} MiB for {size / 1e6:.0f} MB (target under 1024 MiB): "
                   f"{'met' if now[2] < PEAK_LIMIT_BYTES else 'NOT met'}")
+        summary.append((Path(path).name, size, best, row_ratios, load))
+    print_summary(summary, ref)
+
+
+def print_summary(rows: list, ref: str) -> None:
+    """One line per file: the three wall / CPU times, the two ratios with their targets, peak, load."""
+    print(f"\nsummary (wall / CPU s; ratios on wall, CPU in brackets; peak RSS of gatekeeper):")
+    for name, size, best, ratios, load in rows:
+        cells = [f"{name} {size / 1e6:.1f} MB", f"gatekeeper {best['gatekeeper'][0]:.2f} / {best['gatekeeper'][1]:.2f}"]
+        for runner, label in ((f"before ({ref})", ref), ("OctoPrint", "OctoPrint")):
+            if runner in best:
+                wall_r, cpu_r, ok = ratios[runner]
+                what = "of" if runner != "OctoPrint" else "faster than"
+                limit = TARGET_VS_BEFORE if runner != "OctoPrint" else TARGET_VS_OCTOPRINT
+                cells.append(f"{label} {best[runner][0]:.2f} / {best[runner][1]:.2f} -> {wall_r:.2f}x ({cpu_r:.2f}x) "
+                             f"{what} {label}, target {limit}x {'met' if ok else 'NOT met'}")
+        peak = best["gatekeeper"][2]
+        cells.append(f"peak {peak / 2**20:.0f} MiB" + ("" if size < PEAK_FILE_BYTES else
+                     f" (target < 1024 MiB {'met' if peak < PEAK_LIMIT_BYTES else 'NOT met'})"))
+        cells.append(load)
+        print(" | ".join(cells))
 
 
 def in_process(path: Path, repeat: int) -> None:
@@ -298,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--gcode", type=Path, action="append", default=None,
                     help="benchmark this file instead of a generated one (repeatable)")
+    ap.add_argument("--job", action="append", default=None, choices=sorted(JOBS),
+                    help="benchmark this named real job (sliced once from the corpus, cached; repeatable)")
     ap.add_argument("--keep", action="store_true", help="keep the generated file")
     ap.add_argument("--before", default=BEFORE_REF, help="git ref timed as the before (default %(default)s; '' for none)")
     ap.add_argument("--before-src", type=Path, default=None,
@@ -308,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     tmp = None
+    if args.job:
+        args.gcode = (args.gcode or []) + [job_gcode(name) for name in args.job]
     if args.gcode is None:
         tmp = tempfile.TemporaryDirectory(prefix="gatekeeper-bench-gcode-")
         t = time.perf_counter()
