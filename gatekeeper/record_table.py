@@ -8,18 +8,29 @@ and iteration give the record models (made on demand, so a rule or report walkin
 one at a time), and pydantic validates and serialises a field of this type exactly as it
 would `list[Record]` (a list of dicts or models in, a list of dicts out; the JSON schema is
 the list's). Field names, values and order are those of the record model.
+
+`write_json` writes a model holding tables as the JSON `model_dump_json` gives, a few thousand
+records at a time: the raw resin dragon's report is 410 MB of indented JSON, which as one string
+(and the list of dicts behind it) took that job's peak from 250 MB to 1.19 GB.
 """
 
 from __future__ import annotations
 
+import re
+import secrets
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from contextvars import ContextVar
+from typing import Any, BinaryIO, ClassVar
 
 import numpy as np
 from pydantic import BaseModel, TypeAdapter
-from pydantic_core import core_schema
+from pydantic_core import core_schema, to_json
 
-__all__ = ["RecordTable"]
+__all__ = ["RecordTable", "write_json"]
+
+_STREAMED: ContextVar["_Streamed | None"] = ContextVar("record_tables_streamed", default=None)
+_CHUNK_ROWS = 4096  # records serialised at once by write_json
+_INLINE_ROWS = 65_536  # write_json dumps this many rows of small tables with the model (as fast as to_json)
 
 
 class RecordTable(Sequence):
@@ -102,7 +113,10 @@ class RecordTable(Sequence):
 
     def to_list(self) -> list[dict]:
         """The records as plain dicts (nested models dumped too), what model_dump gives for a list."""
-        values = self._values(0, self._n)
+        return self._rows(0, self._n)
+
+    def _rows(self, start: int, stop: int) -> list[dict]:
+        values = self._values(start, stop)
         names = list(values)
         rows = [dict(zip(names, row)) for row in zip(*values.values())]
         nested = [name for name in names if self._columns[name] is not None and not isinstance(self._columns[name], np.ndarray)]
@@ -110,6 +124,18 @@ class RecordTable(Sequence):
             for name in nested:
                 row[name] = _plain(row[name])
         return rows
+
+    def sorted_by(self, *names: str) -> "RecordTable":
+        """The table with its rows in the order of `sorted(self, key=(row.name, ...))` (stable),
+        from the columns, without making a record per row."""
+        keys = [np.asarray(self._columns[n]) if isinstance(self._columns[n], np.ndarray) else
+                np.array(self._columns[n], dtype=object) for n in names if self._columns[n] is not None]
+        if not keys:
+            return self
+        order = np.lexsort(keys[::-1]) if all(k.dtype != object for k in keys) else \
+            np.array(sorted(range(self._n), key=lambda r: tuple(k[r] for k in keys)), dtype=np.int64)
+        return type(self)({name: None if c is None else c[order] if isinstance(c, np.ndarray) else [c[r] for r in order]
+                           for name, c in self._columns.items()})
 
     def __eq__(self, other) -> bool:
         if isinstance(other, RecordTable):
@@ -139,7 +165,13 @@ class RecordTable(Sequence):
         return value if isinstance(value, cls) else cls.from_records(value)
 
     @classmethod
-    def _serialise(cls, value) -> list:
+    def _serialise(cls, value) -> list | str:
+        streamed = _STREAMED.get()
+        if streamed is not None and isinstance(value, RecordTable) and len(value) > streamed.inline:
+            streamed.tables.append(value)  # write_json: a marker now, the rows later
+            return f"{streamed.nonce}:{len(streamed.tables) - 1}"
+        if streamed is not None:
+            streamed.inline -= len(value)
         return value.to_list() if isinstance(value, RecordTable) else [_plain(v) for v in value]
 
     @classmethod
@@ -150,6 +182,56 @@ class RecordTable(Sequence):
     @classmethod
     def __get_pydantic_json_schema__(cls, schema, handler):
         return handler(TypeAdapter(list[cls.record]).core_schema)
+
+
+def write_json(model: BaseModel, out: BinaryIO, *, indent: int | None = None, by_alias: bool = False) -> None:
+    """Write `model.model_dump_json(indent=, by_alias=)` to `out` (UTF-8), tables a chunk at a time.
+
+    The model is dumped with its tables inline until they hold _INLINE_ROWS rows, and each
+    table after that as a marker string; the text between markers is written as it is, and each
+    marked table as its rows, _CHUNK_ROWS at a time, serialised the way pydantic serialises the
+    plain serializer's list (inferred types, NaN and inf as null) and indented to the marker's
+    depth. Memory: the model's JSON with _INLINE_ROWS rows, plus one chunk.
+    """
+    streamed = _Streamed(secrets.token_hex(16), _INLINE_ROWS)
+    token = _STREAMED.set(streamed)
+    try:
+        text = model.model_dump_json(indent=indent, by_alias=by_alias)
+    finally:
+        _STREAMED.reset(token)
+    inf_nan = model.model_config.get("ser_json_inf_nan", "null")
+    tables, at = streamed.tables, 0
+    for marker in re.finditer(f'"{streamed.nonce}:(\\d+)"', text):
+        out.write(text[at:marker.start()].encode())
+        at = marker.end()
+        line = text[text.rfind("\n", 0, marker.start()) + 1:marker.start()]  # '    "key": '
+        pad = b" " * (len(line) - len(line.lstrip(" ")))
+        _write_rows(tables[int(marker.group(1))], out, indent, pad, inf_nan)
+    out.write(text[at:].encode())
+
+
+class _Streamed:
+    """What one write_json call has set aside: its marker's nonce, the rows it may still dump inline, the tables."""
+
+    def __init__(self, nonce: str, inline: int):
+        self.nonce, self.inline, self.tables = nonce, inline, []
+
+
+def _write_rows(table: RecordTable, out: BinaryIO, indent: int | None, pad: bytes, inf_nan: str) -> None:
+    """A table as the JSON array pydantic writes for it, its first bracket where the marker was."""
+    if len(table) == 0:
+        out.write(b"[]")
+        return
+    out.write(b"[" if indent is None else b"[\n")
+    for start in range(0, len(table), _CHUNK_ROWS):
+        body = to_json(table._rows(start, min(start + _CHUNK_ROWS, len(table))), indent=indent, inf_nan_mode=inf_nan)
+        if start:
+            out.write(b"," if indent is None else b",\n")
+        if indent is None:
+            out.write(body[1:-1])
+        else:  # "[\n" rows "\n]", each line one level deep: shifted to the marker's line
+            out.write(pad + body[2:-2].replace(b"\n", b"\n" + pad))
+    out.write(b"]" if indent is None else b"\n" + pad + b"]")
 
 
 def _plain(value):

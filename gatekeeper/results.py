@@ -238,6 +238,13 @@ class AnalysisReport(_Model):
         """The published JSON form (key "schema", not "schema_")."""
         return self.model_dump_json(by_alias=True, **kwargs)
 
+    def write_json(self, out, indent: int | None = None) -> None:
+        """Write `to_json(indent=indent)` to the binary file `out`, its tables a chunk at a time
+        (a resin job's JSON is hundreds of MB: record_table.write_json)."""
+        from gatekeeper.record_table import write_json
+
+        write_json(self, out, indent=indent, by_alias=True)
+
 
 @dataclass
 class AnalysisOutcome:

@@ -49,7 +49,9 @@ def _leak_sentence(empty) -> str:
 
 def _island_sentences(view: GraphSummary, supported: bool) -> list[str]:
     """One clause per island (the first _MAX_LISTED), then how many more start in mid-air."""
-    islands = sorted(view.island_nodes, key=lambda i: (i.layer, i.component))
+    islands = view.island_nodes  # an IslandTable sorts its columns (a resin job has 10^5 islands), a list itself
+    islands = islands.sorted_by("layer", "component") if hasattr(islands, "sorted_by") else \
+        sorted(islands, key=lambda i: (i.layer, i.component))
     below = ", held up by the job's support material" if supported else " with nothing below it to stand on"
     clauses = [f"a part starts in mid-air at layer {i.layer} (z {i.z_mm:.1f} mm) near x {i.x_mm:.1f}, "
                f"y {i.y_mm:.1f}{below}" for i in islands[:_MAX_LISTED]]

@@ -75,3 +75,75 @@ def test_a_summary_copied_with_a_plain_list_of_islands_still_dumps():
     assert isinstance(summary.island_nodes, IslandTable)
     marked = summary.model_copy(update={"island_nodes": [summary.island_nodes[0].model_copy(update={"supported": True})]})
     assert json.loads(marked.model_dump_json())["island_nodes"][0]["supported"] is True
+
+
+def _islands(n, start=0):
+    rng = np.random.default_rng(n)
+    return IslandTable({"layer": np.arange(start, start + n), "component": rng.integers(0, 9, n),
+                        "z_mm": rng.random(n) * 100, "x_mm": rng.random(n) * 1e-7, "y_mm": rng.random(n) * 1e17,
+                        "supported": None})
+
+
+def _summary_with_tables(big=9):
+    """A summary whose tables are bigger and smaller than one chunk, with nested records and a NaN."""
+    sizes = [[HoleInfo(area_mm2=float("nan"), cells=1, centroid_mm=[1.0, 2.0])], [], None]
+    layers = [LayerInfo(index=0, z_mm=0.0, components=_table(3, sizes)), LayerInfo(index=1, z_mm=0.2, components=_table(0)),
+              LayerInfo(index=2, z_mm=0.4, components=_table(big))]
+    return GraphSummary(nodes=big + 3, edges=1, bodies=1, cycles=0, holes=2, islands=big, island_nodes=_islands(big),
+                        max_components_per_layer=big, layers=layers)
+
+
+@pytest.mark.parametrize("indent", [None, 2, 4])
+@pytest.mark.parametrize("inline", [0, 5, 10_000])
+def test_written_json_is_the_dumped_json_byte_for_byte(monkeypatch, indent, inline):
+    import io
+
+    from gatekeeper import record_table
+
+    monkeypatch.setattr(record_table, "_CHUNK_ROWS", 4)  # tables of 3, 9 and 0 rows: one chunk, several, none
+    monkeypatch.setattr(record_table, "_INLINE_ROWS", inline)  # all streamed, some inline, all inline
+    summary = _summary_with_tables()
+    out = io.BytesIO()
+    record_table.write_json(summary, out, indent=indent)
+    assert out.getvalue() == summary.model_dump_json(indent=indent).encode()
+    assert len(json.loads(out.getvalue())["island_nodes"]) == 9
+
+
+def test_a_big_table_is_written_in_chunks_not_as_one_string(monkeypatch):
+    """The raw resin dragon has 350,910 islands, 5x the rows write_json dumps inline and 85 chunks;
+    here at a tenth of the scale (rows, inline rows, chunk), written under tracemalloc, it holds a
+    chunk at a time, not the whole text (which dumping it at once must hold)."""
+    import io
+    import tracemalloc
+
+    from gatekeeper import record_table
+
+    monkeypatch.setattr(record_table, "_INLINE_ROWS", record_table._INLINE_ROWS // 10)
+    monkeypatch.setattr(record_table, "_CHUNK_ROWS", record_table._CHUNK_ROWS // 10)
+    summary = GraphSummary(nodes=0, edges=0, bodies=0, cycles=0, holes=0, islands=35_000,
+                           island_nodes=_islands(35_000), max_components_per_layer=0)
+    size = len(summary.model_dump_json(indent=2))
+    sink = type("Sink", (io.RawIOBase,), {"written": 0, "writable": lambda self: True,
+                                           "write": lambda self, b: setattr(self, "written", self.written + len(b)) or len(b)})()
+    tracemalloc.start()
+    try:
+        record_table.write_json(summary, sink, indent=2)
+        streamed_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        summary.model_dump_json(indent=2)
+        whole_peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert sink.written == size
+    assert whole_peak > size  # the check can fail: the string at once is traced
+    assert streamed_peak < size / 10, (streamed_peak, size)
+
+
+def test_sorted_by_orders_rows_as_sorting_the_records_would():
+    islands = IslandTable({"layer": np.array([3, 1, 3, 1, 2]), "component": np.array([0, 5, 0, 2, 7]),
+                           "z_mm": np.arange(5.0), "x_mm": np.arange(5.0), "y_mm": np.arange(5.0), "supported": None})
+    key = lambda i: (i.layer, i.component)  # noqa: E731
+    assert list(islands.sorted_by("layer", "component")) == sorted(islands, key=key)  # stable: z 0 before z 2
+    as_lists = IslandTable({name: (None if c is None else c.tolist()) for name, c in islands._columns.items()})
+    assert list(as_lists.sorted_by("layer", "component")) == sorted(islands, key=key)
+    assert len(IslandTable.empty().sorted_by("layer")) == 0

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     report = outcome.report
     if args.json:
-        sys.stdout.write(report.to_json(indent=2) + "\n")
+        _print_json(report)
     elif args.quiet:
         print(_verdict_line(report))
     else:
@@ -106,6 +106,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- resolution
+
+
+def _print_json(report) -> None:
+    """The report's JSON and a newline on stdout, streamed where stdout has bytes underneath
+    (a resin job's JSON is hundreds of MB: as one string it was most of the process's peak)."""
+    out = getattr(sys.stdout, "buffer", None)
+    if out is None:  # a text-only stdout (redirected to a StringIO)
+        sys.stdout.write(report.to_json(indent=2) + "\n")
+        return
+    sys.stdout.flush()
+    report.write_json(out, indent=2)
+    out.write(b"\n")
+    out.flush()
 
 
 def _options(args: argparse.Namespace):

@@ -5,14 +5,16 @@ from __future__ import annotations
 import os
 import secrets
 from pathlib import Path
+from typing import BinaryIO, Callable
 
 from gatekeeper.results import AnalysisReport
 
 __all__ = ["write_json", "write_atomic"]
 
 
-def write_atomic(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and a rename.
+def write_atomic(path: str | Path, data: bytes | Callable[[BinaryIO], None]) -> None:
+    """Write `data` (bytes, or a function writing to the open binary file) to `path` through a
+    temporary file in the same folder and a rename.
 
     A reader (the daemon's reports/ folder served to a phone, a notifier) never sees a
     half-written file; the folder is created when missing.
@@ -24,7 +26,10 @@ def write_atomic(path: str | Path, data: bytes) -> None:
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            if callable(data):
+                data(fh)
+            else:
+                fh.write(data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -33,4 +38,8 @@ def write_atomic(path: str | Path, data: bytes) -> None:
 
 def write_json(report: AnalysisReport, path: str | Path) -> None:
     """Write the report's published JSON form (key "schema"; NaN/inf as null), indented."""
-    write_atomic(path, (report.to_json(indent=2) + "\n").encode("utf-8"))
+    def write(fh: BinaryIO) -> None:  # streamed: a resin job's JSON is hundreds of MB
+        report.write_json(fh, indent=2)
+        fh.write(b"\n")
+
+    write_atomic(path, write)
