@@ -125,6 +125,8 @@ def judge_job(model: Path | str | None, gcode: Path | str | None, options: Judge
     else:
         outcome = _analyze_gcode(gcode, resolution, settings, options, progress=options.progress, **common)
     outcome = judge_outcome(outcome, options, model or gcode)
+    if gcode is not None and (model is None or options.toolpaths):
+        outcome = _judge_plate(outcome, gcode, resolution, settings, options)
     if extra:
         verdict = outcome.report.verdict
         verdict = verdict.model_copy(update={"decision": "hold", "reasons": verdict.reasons + extra})
@@ -187,6 +189,27 @@ def decide(report: AnalysisReport, checks: list[RuleResult], options: JudgeOptio
         warnings.append(ref.explanation)
     return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,
                    rules=list(verdict.rules) + list(checks), rule_files=list(verdict.rule_files))
+
+
+def _judge_plate(outcome: AnalysisOutcome, gcode: Path, resolution, settings, options: JudgeOptions) -> AnalysisOutcome:
+    """A labelled plate: each object judged alone, the verdict naming the held ones (gatekeeper.plates)."""
+    from gatekeeper.gcode.analysis import analyze_gcode
+    from gatekeeper.gcode.objects import read_labels
+    from gatekeeper.plates import judge_objects, plate_verdict
+
+    labels = read_labels(gcode)
+    if not labels.labelled or outcome.report.verdict is None:
+        return outcome
+
+    def judge_one(path: Path):  # the object's toolpaths by the plate's rules (the checks ran on the plate)
+        one = analyze_gcode(path, resolution=resolution, settings=settings, homology=options.homology,
+                            persistence=options.persistence, workers=options.workers)
+        return one.report, decide(one.report, [], options, gcode, unfit=one.unfit)
+
+    objects, failed = judge_objects(gcode, labels, judge_one)
+    verdict = plate_verdict(outcome.report.verdict, objects, failed)
+    outcome.report = outcome.report.model_copy(update={"verdict": verdict, "objects": objects})
+    return outcome
 
 
 def _checker(gcode: Path, settings: dict, options: JudgeOptions):

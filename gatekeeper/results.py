@@ -41,6 +41,7 @@ __all__ = [
     "RuleResult",
     "Verdict",
     "Timings",
+    "PlateObjectResult",
     "AnalysisReport",
     "AnalysisOutcome",
 ]
@@ -218,6 +219,24 @@ class Timings(_Model):
     total: float = 0.0
 
 
+class PlateObjectResult(_Model):
+    """One labelled object of a plate, judged alone (docs/plates.md): as printed with the others cancelled."""
+
+    index: int  # the object's number (its M486 number when the file gives one)
+    name: str  # as the slicer named it ("box.stl"; "box.stl copy 1" when copies share a name)
+    label: Literal["prusaslicer", "m486", "cura"]  # the labelling it was read from
+    decision: Literal["release", "hold"]
+    reasons: list[str] = Field(default_factory=list)
+    warnings: list[str] = Field(default_factory=list)
+    bounds_mm: list[list[float]]  # its printed extent on the bed, as ModelInfo.bounds_mm
+    layers: int
+    bodies: int
+    holes: int
+    islands: int
+    watertight: bool | None
+    leaks: list[Leak] = Field(default_factory=list)
+
+
 class AnalysisReport(_Model):
     schema_: str = Field(SCHEMA_ANALYSIS, alias="schema")
     gatekeeper_version: str
@@ -231,6 +250,7 @@ class AnalysisReport(_Model):
     reference: ReferenceCheck
     verdict: Verdict | None = None  # None until gatekeeper.judge decides
     timings_s: Timings
+    objects: list[PlateObjectResult] = Field(default_factory=list)  # a plate's labelled objects, each judged alone
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
