@@ -150,6 +150,13 @@ class GcodeSettings(_Strict):
     allow: list[str] = Field(default_factory=list)  # forbidden commands this site allows (e.g. "M500")
 
 
+class ObjectSettings(_Strict):
+    """A plate's objects (docs/plates.md): each labelled object is judged alone."""
+
+    skip_held: StrictBool = False  # print a plate without its held objects where the firmware cancels objects (M486)
+    firmware_cancels: StrictBool | None = None  # the firmware takes M486; None: the printer profile's cancel_objects
+
+
 def split_listen(text: str) -> tuple[str, int]:
     """("127.0.0.1", 5000) for "5000", ("0.0.0.0", 80) for "0.0.0.0:80", ("::1", 5000) for "[::1]:5000".
 
@@ -197,6 +204,7 @@ class DaemonConfig(_Strict):
     gcode: GcodeSettings = Field(default_factory=GcodeSettings)
     http: HttpSettings = Field(default_factory=HttpSettings)
     policy: PolicySettings = Field(default_factory=PolicySettings)
+    objects: ObjectSettings = Field(default_factory=ObjectSettings)
     source: str | None = Field(None, exclude=True)  # the file it was read from (not a key of the file)
 
     @property

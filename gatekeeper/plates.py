@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Callable
 
 from gatekeeper.errors import GcodeError
-from gatekeeper.results import AnalysisReport, PlateObjectResult, Verdict
+from gatekeeper.results import AnalysisReport, PlateObjectResult, RuleResult, Verdict
 
-__all__ = ["judge_objects", "plate_verdict", "object_reason", "MAX_LEAKS"]
+__all__ = ["judge_objects", "plate_verdict", "object_reason", "objects_to_skip", "firmware_cancels", "MAX_LEAKS"]
 
 MAX_LEAKS = 3  # leaks kept per object in the report (the verdict's sentence names the first)
 
@@ -30,7 +30,7 @@ def object_reason(name: str, reason: str) -> str:
     return f"object {name!r}: {reason}"
 
 
-def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateObjectResult], set[str]]:
+def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateObjectResult], list[RuleResult]]:
     """Each labelled object of `gcode` analysed and judged alone.
 
     Parameters
@@ -47,12 +47,13 @@ def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateO
     results : list of PlateObjectResult
         In object order. An object that lays no material of its own (a name the file declares
         and never prints) is released with a warning saying so.
-    failed_rules : set of str
-        The names of the rules (and checks) some object failed alone.
+    failed_rules : list of RuleResult
+        The rules some object failed alone (their sentences are the objects' reasons).
     """
     from gatekeeper.gcode.objects import write_object_gcode
 
-    results, failed = [], set()
+    results: list[PlateObjectResult] = []
+    failed: list[RuleResult] = []
     if not labels.labelled:
         return results, failed
     with tempfile.TemporaryDirectory(prefix="gatekeeper-plate-") as work:
@@ -70,7 +71,7 @@ def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateO
                                                  layers=0, bodies=0, holes=0, islands=0, watertight=None))
                 continue
             results.append(_result(obj, report, verdict))
-            failed |= {r.name for r in verdict.rules if not r.passed}
+            failed += [r for r in verdict.rules if not r.passed]
     return results, failed
 
 
@@ -83,7 +84,7 @@ def _result(obj, report: AnalysisReport, verdict: Verdict) -> PlateObjectResult:
         watertight=report.empty.watertight, leaks=list(report.empty.leaks[:MAX_LEAKS]))
 
 
-def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules: set[str]) -> Verdict:
+def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules: list[RuleResult]) -> Verdict:
     """The plate's verdict from its whole analysis' verdict and its objects' verdicts.
 
     Parameters
@@ -91,19 +92,21 @@ def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules
     whole : Verdict
         `judge.decide` on the whole plate (its checks included).
     objects : list of PlateObjectResult
-    object_rules : set of str
-        The names of the rules some object failed alone: the whole plate's sentences of these
-        rules are the objects' (named there), not the plate's.
+    object_rules : list of RuleResult
+        The rules some object failed alone (`judge_objects`): the whole plate's sentences of
+        these rules are the objects' (named there), not the plate's.
 
     Returns
     -------
     Verdict
         reasons: the plate's own (checks, extent, rules no object accounts for), then each
-        held object's, named; warnings likewise. rules and rule files: the whole plate's.
+        held object's, named; warnings likewise. rules: the whole plate's, then the objects'
+        failed ones (each object reason ends with its rule's sentence); the rule files: the plate's.
     """
     if not objects:
         return whole
-    failed = [r for r in whole.rules if r.name in object_rules and not r.passed]
+    names = {r.name for r in object_rules}
+    failed = [r for r in whole.rules if r.name in names and not r.passed]
     attributed = {r.sentence for r in failed} | {f"{r.name}: {r.sentence}" for r in failed}  # checks' form, rules' form
     reasons = [r for r in whole.reasons if r not in attributed]
     warnings = [w for w in whole.warnings if w not in attributed]
@@ -111,4 +114,37 @@ def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules
         reasons += [object_reason(obj.name, r) for r in obj.reasons]
         warnings += [object_reason(obj.name, w) for w in obj.warnings]
     return whole.model_copy(update={"decision": "hold" if reasons else "release", "reasons": reasons,
-                                    "warnings": warnings})
+                                    "warnings": warnings, "rules": list(whole.rules) + list(object_rules)})
+
+
+def firmware_cancels(configured: bool | None, profile) -> bool:
+    """Does the printer's firmware cancel objects (M486)? The config's ``[objects] firmware_cancels``,
+    else the profile's ``cancel_objects`` (no profile: no)."""
+    if configured is not None:
+        return bool(configured)
+    return bool(getattr(profile, "cancel_objects", False))
+
+
+def objects_to_skip(verdict: Verdict, objects: list[PlateObjectResult], cancels: bool) -> tuple[list[str], str]:
+    """The held objects a plate can print without, or why it cannot (then the whole plate stays held).
+
+    Returns
+    -------
+    names : list of str
+        The held objects' names when skipping them leaves a sound plate: every reason is an
+        object's, some object is released, and the firmware cancels objects; else empty.
+    why_not : str
+        Empty when `names` is not; else one sentence for the hold.
+    """
+    held = [o for o in objects if o.decision == "hold"]
+    if verdict.decision != "hold" or not held:
+        return [], ""
+    own = [r for r in verdict.reasons if not any(r.startswith(object_reason(o.name, "")) for o in held)]
+    if own:
+        return [], "the plate itself is held, not only its objects: it cannot be printed without them"
+    if len(held) == len(objects):
+        return [], "every object of the plate is held: nothing is left to print"
+    if not cancels:
+        return [], ("the firmware does not cancel objects (M486; [objects] firmware_cancels or the profile's "
+                    "cancel_objects): the whole plate is held")
+    return [o.name for o in held], ""

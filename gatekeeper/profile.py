@@ -66,6 +66,8 @@ class PrinterProfile(BaseModel):
         ``profile = "auto"`` matches them too (gatekeeper.profile_selection).
     printer_types : list of int
         Prusa's M862.2 printer type codes of the machine (302 = MK3S).
+    cancel_objects : bool
+        Its firmware cancels labelled objects with M486 (docs/plates.md).
     printer_model : str or None
         The slicer's printer_model in the G-code config block, to recognise its jobs.
     """
@@ -86,6 +88,7 @@ class PrinterProfile(BaseModel):
     machine_aliases: list[str] = Field(default_factory=list)  # other firmware builds' names for it (auto)
     printer_model: str | None = None  # PrusaSlicer's printer_model, in the G-code config block
     printer_types: list[int] = Field(default_factory=list)  # Prusa's M862.2 printer type codes
+    cancel_objects: bool = False  # the firmware takes M486 (cancel object)
 
     @field_validator("build_volume_mm")
     @classmethod

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reason", metavar="TEXT", help="why (required for release; journaled)")
     parser.add_argument("--unchecked", action="store_true",
                         help="release: send a job that was never analysed, with no checks (journaled as unchecked)")
+    parser.add_argument("--skip-object", action="append", default=[], metavar="NAME",
+                        help="release: print the plate without this object (its name or number; repeatable); "
+                             "the firmware cancels it (M486)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--state", action="append", help="list: only jobs in this state (repeatable)")
     parser.add_argument("--since", metavar="WHEN", help="stats: from WHEN (7d, 12h, today, 2026-12-01, @UNIX); default: all")
@@ -106,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         if args.id is None:
             raise GatekeeperError(f"`gatekeeper jobs {args.action}` needs a job id")
         settings = settings_from_args(args)
+        if args.skip_object and args.action != "release":
+            raise GatekeeperError(f"--skip-object applies to `gatekeeper jobs release`, not to {args.action}")
         if settings.flags() and args.action != "retry":
             raise GatekeeperError(f"{settings.flags()}: analysis settings apply to `gatekeeper jobs retry`, "
                                   f"not to {args.action}")
@@ -143,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
             return 0
         action = {
             "release": lambda: control.release_job(queue, args.id, args.reason, config=config,
-                                                   unchecked=args.unchecked),
+                                                   unchecked=args.unchecked, skip_objects=args.skip_object),
             "hold": lambda: control.hold_job(queue, args.id, args.reason),
             "retry": lambda: control.retry_job(queue, args.id, args.reason, settings=settings),
             "cancel": lambda: control.cancel_job(queue, args.id, args.reason),

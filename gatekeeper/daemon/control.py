@@ -96,7 +96,7 @@ def by_a_person(done: str, reason: str | None) -> str:
 
 
 def release_job(queue: Queue, job_id: int, reason: str | None, *, config: DaemonConfig | None = None,
-                who: str | None = None, unchecked: bool = False) -> JobRecord:
+                who: str | None = None, unchecked: bool = False, skip_objects: list[str] = ()) -> JobRecord:
     """Release a job a person has checked: it goes to the printer without (another) analysis.
 
     A job still `queued` has not been analysed: releasing it needs `unchecked` (the person says
@@ -104,11 +104,17 @@ def release_job(queue: Queue, job_id: int, reason: str | None, *, config: Daemon
     file was never read (a symbolic link, a FIFO, a file held unread) cannot be released: it has
     no claimed copy to send.
 
+    `skip_objects` names objects of a plate to print without (`--skip-object`): the firmware is
+    told to cancel them (M486; docs/plates.md), so they must be on the plate and the firmware
+    must cancel objects.
+
     Raises
     ------
     QueueError
         Without a reason, for a job in a state that cannot be released, for a queued job
         without `unchecked`, or for a job with nothing claimed to send.
+    GatekeeperError
+        An object that is not on the plate, or a firmware that does not cancel objects.
     """
     text = _need_reason(reason, "release")
     job = queue.get(job_id)
@@ -127,9 +133,50 @@ def release_job(queue: Queue, job_id: int, reason: str | None, *, config: Daemon
         wanted = config.printer.release if config is not None else "auto"
         mode = "stream" if wanted in ("auto", "handoff") else wanted
     done = "released UNCHECKED (no analysis, no G-code checks)" if job.state == "queued" else "released"
+    skipped = _objects_to_skip(queue, job, list(skip_objects), config)
+    if skipped:
+        done += " without object(s) " + ", ".join(repr(n) for n in skipped)
     return queue.transition(job.id, "ready", by_a_person(done, text), expect={job.state}, actor=who or actor(),
                             override="release-unchecked" if job.state == "queued" else "release",
-                            decision="release", release_mode=mode)
+                            decision="release", release_mode=mode, skip_objects=skipped)
+
+
+def _objects_to_skip(queue: Queue, job: JobRecord, names: list[str], config: DaemonConfig | None) -> list[str]:
+    """The names of the plate's objects `names` call (as the G-code labels them), checked printable without."""
+    if not names:
+        return []
+    from gatekeeper.errors import GatekeeperError
+    from gatekeeper.gcode.objects import find_objects, read_labels
+    from gatekeeper.plates import firmware_cancels
+
+    if job.file("gcode") is None:
+        raise QueueError(f"job {job.id} has no G-code: --skip-object applies to a plate's G-code")
+    labels = read_labels(queue.file_path(job, "gcode"))
+    if not labels.labelled:
+        raise QueueError(f"job {job.id}'s G-code labels no objects: the plate prints whole or not at all")
+    found = find_objects(labels, names)
+    if len(found) == len(labels.objects):
+        raise QueueError(f"job {job.id}: skipping every object leaves nothing to print")
+    profile = _job_profile(job, config)
+    if not firmware_cancels(config.objects.firmware_cancels if config is not None else None, profile):
+        named = f"profile {profile.name}" if profile is not None else "no printer profile"
+        raise GatekeeperError(f"job {job.id}: the firmware does not cancel objects ({named} has no cancel_objects; "
+                              "set [objects] firmware_cancels = true if it runs M486): the plate prints whole or not at all")
+    return [o.name for o in found]
+
+
+def _job_profile(job: JobRecord, config: DaemonConfig | None):
+    """The printer profile the job was judged with (its resolution names it), else the configured one, or None."""
+    from gatekeeper.errors import GatekeeperError
+    from gatekeeper.profile import load_profile
+
+    for name in ((job.resolution or {}).get("profile"), config.profile if config is not None else None):
+        if name and name != "auto":
+            try:
+                return load_profile(name)
+            except GatekeeperError:
+                continue
+    return None
 
 
 def hold_job(queue: Queue, job_id: int, reason: str | None = None, *, who: str | None = None) -> JobRecord:
@@ -158,7 +205,7 @@ def retry_job(queue: Queue, job_id: int, reason: str | None = None, *, settings:
         text = text.replace("by a person", f"by a person with {settings.flags()}", 1)  # "...with --units m[: why]"
     return queue.transition(job.id, "queued", text,
                             expect={job.state}, actor=who or actor(), decision=None, reasons=[], override=None,
-                            last_acked=None, cancel_requested=None, **fields)
+                            last_acked=None, cancel_requested=None, skip_objects=[], **fields)
 
 
 def _check_settings(settings: JobSettings) -> None:

@@ -347,16 +347,20 @@ class PrinterRunner(threading.Thread):
         from gatekeeper.printer.jobs import release_stream, scan_gcode
 
         name = job.file("gcode").name
+        extra = self._skip_plan(job, gcode)
+        if extra is None:
+            return
         try:
             total = scan_gcode(gcode, name=name, max_length=max_command_length(self.link.firmware)) + 1  # + M400
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return
+        total += sum(len(commands) for commands in extra.values())
         job = self.queue.transition(job.id, "printing", f"streaming {total} lines", expect={"releasing"},
                                     lines_total=total, last_acked=0)
         progress = self._progress(job)
         try:
-            result = release_stream(self.link, gcode, progress=progress, cancel=self._cancel, name=name)
+            result = release_stream(self.link, gcode, progress=progress, cancel=self._cancel, name=name, extra=extra)
         except GcodeError as exc:
             self._finish(job, "held", str(exc), decision="hold", reasons=[str(exc)])
             return
@@ -371,6 +375,30 @@ class PrinterRunner(threading.Thread):
         done = "awaiting_clear" if self.settings.require_clear else "done"
         self._finish(job, done, f"printed: the final M400 was acknowledged ({result.lines_acked} lines, "
                                 f"{result.resends} resends)", last_acked=result.lines_acked)
+
+    def _skip_plan(self, job: JobRecord, gcode) -> dict[int, list[str]] | None:
+        """The M486 commands that cancel the job's skipped objects ({} when none); None: the job was held.
+
+        The firmware is asked first (`takes_m486`): one that does not run M486 would print them.
+        """
+        if not job.skip_objects:
+            return {}
+        from gatekeeper.gcode.objects import find_objects, m486_plan, read_labels
+        from gatekeeper.printer.jobs import takes_m486
+
+        names = ", ".join(repr(n) for n in job.skip_objects)
+        try:
+            labels = read_labels(gcode)
+            plan = m486_plan(labels, [o.index for o in find_objects(labels, job.skip_objects)])
+            if not takes_m486(self.link):
+                raise GcodeError(f"the printer answered M486 with 'Unknown command': it cannot print the plate "
+                                 f"without {names}; nothing was sent")
+        except (GcodeError, PrinterError) as exc:
+            reason = f"{job.file('gcode').name}: {exc.problem if isinstance(exc, GcodeError) else exc}"
+            self._finish(job, "held", reason, decision="hold", reasons=[reason])
+            return None
+        log.info("job %d: printing without %s (M486 cancels them)", job.id, names)
+        return plan
 
     def _stopped(self, job: JobRecord, acked: int, total: int | None) -> None:
         """A cancel (person or SIGTERM) stopped the stream after the acknowledged line."""

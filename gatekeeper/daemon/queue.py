@@ -156,6 +156,7 @@ class JobRecord(_Model):
     cancel_requested: str | None = None  # the reason, while a cancel waits for the printer thread
     resolution: dict | None = None
     settings: JobSettings | None = None  # a person's analysis settings for this job (`jobs retry N --units m`)
+    skip_objects: list[str] = Field(default_factory=list)  # a plate's objects the firmware is told to cancel (M486)
     transitions: list[Transition] = Field(default_factory=list)
 
     @property
@@ -178,6 +179,7 @@ _EFFECTIVE_STATE = ("COALESCE((SELECT to_state FROM intents WHERE intents.job_id
 _DATA_FIELDS = (
     "files", "decision", "reasons", "warnings", "report", "reports", "release_mode",
     "last_acked", "lines_total", "override", "cancel_requested", "resolution", "settings", "would_hold",
+    "skip_objects",
 )
 
 

@@ -435,6 +435,7 @@ class Daemon:
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
             sha256={str(self.queue.file_path(job, f)): f.sha256 for f in job.files if f.role in ("model", "gcode")},
             policy=cfg.policy.mode,
+            skip_held=cfg.objects.skip_held, firmware_cancels=cfg.objects.firmware_cancels,
         )
         self.worker.submit(request)
         self._analysing = job.id
@@ -469,8 +470,11 @@ class Daemon:
                 job = self._move(result.job_id, "released", f"{judged}; handed off (no G-code to send)",
                                  expect={"analysing"}, decision="release", release_mode=mode, **fields)
             else:
-                job = self._move(result.job_id, "ready", f"{judged}; waiting for the printer ({mode})",
-                                 expect={"analysing"}, decision="release", release_mode=mode, **fields)
+                skipped = ("; without held object(s) " + ", ".join(repr(n) for n in result.skip_objects)
+                           + " (the firmware cancels them: M486)") if result.skip_objects else ""
+                job = self._move(result.job_id, "ready", f"{judged}{skipped}; waiting for the printer ({mode})",
+                                 expect={"analysing"}, decision="release", release_mode=mode,
+                                 skip_objects=list(result.skip_objects), **fields)
         if job is not None:
             self._record_verdict(job, "hold" if result.holds else result.decision, result.holds)
             self._report(job, seconds=result.seconds)

@@ -61,6 +61,8 @@ class JudgeRequest:
     workers: int | None = None  # processes for the analysis (None: by the model's size and the cores)
     sha256: dict = field(default_factory=dict)  # path -> the SHA-256 recorded at claim: only those bytes are judged
     policy: str = "enforce"  # [policy] mode: "advisory" releases a job held on advice alone (gatekeeper/policy.py)
+    skip_held: bool = False  # [objects] skip_held: a plate prints without its held objects where it can
+    firmware_cancels: bool | None = None  # [objects] firmware_cancels (None: the profile's cancel_objects)
 
 
 @dataclass
@@ -75,6 +77,7 @@ class JudgeResult:
     seconds: float = 0.0
     holds: list[dict] = field(default_factory=list)  # each hold reason as policy.Hold.as_dict(), in either mode
     would_hold: list[str] = field(default_factory=list)  # advisory mode: the reasons it was released despite
+    skip_objects: list[str] = field(default_factory=list)  # released without these held objects (M486)
 
 
 def judge(request: JudgeRequest) -> JudgeResult:
@@ -138,6 +141,7 @@ def _judge(request: JudgeRequest) -> JudgeResult:
     warnings = list(verdict.warnings)
     if request.gcode_path and choice.profile is None and info is None:
         warnings.append(NOT_CHECKED_YET)
+    skip = _skip_held(outcome.report, request, choice.profile, warnings)
     reports = _write_reports(outcome, request, warnings)
     report = outcome.report
     summary = {
@@ -148,9 +152,12 @@ def _judge(request: JudgeRequest) -> JudgeResult:
         "watertight": report.empty.watertight,
         "analysis_s": round(report.timings_s.total, 3),
     }
-    return JudgeResult(request.job_id, verdict.decision, reasons=list(verdict.reasons), warnings=warnings,
+    reasons = list(verdict.reasons)
+    if skip:  # released without its held objects: their reasons stay as warnings
+        warnings, reasons = warnings + reasons, []
+    return JudgeResult(request.job_id, "release" if skip else verdict.decision, reasons=reasons, warnings=warnings,
                        reports=reports, resolution=report.resolution.model_dump(), summary=summary,
-                       holds=[h.as_dict() for h in holds], would_hold=list(verdict.would_hold))
+                       holds=[h.as_dict() for h in holds], would_hold=list(verdict.would_hold), skip_objects=skip)
 
 
 def _apply_policy(outcome, mode: str) -> list:
@@ -165,6 +172,22 @@ def _apply_policy(outcome, mode: str) -> list:
     if released is not None:
         outcome.report = report.model_copy(update={"verdict": released})
     return holds
+
+
+def _skip_held(report, request: JudgeRequest, profile, warnings: list[str]) -> list[str]:
+    """With ``[objects] skip_held``: the held objects a plate is printed without (gatekeeper.plates), or none.
+
+    When a plate cannot be printed without them, the warnings say why (the whole plate stays held).
+    """
+    from gatekeeper.plates import firmware_cancels, objects_to_skip
+
+    if not request.skip_held or not report.objects:
+        return []
+    names, why_not = objects_to_skip(report.verdict, report.objects,
+                                     firmware_cancels(request.firmware_cancels, profile))
+    if why_not:
+        warnings.append(f"not printed without its held objects: {why_not}")
+    return names
 
 
 def _write_reports(outcome, request: JudgeRequest, warnings: list[str]) -> dict[str, str]:

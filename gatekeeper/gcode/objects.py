@@ -138,12 +138,12 @@ class _Scan:
             self.open = None
 
 
-def read_labels(path: str | Path) -> PlateLabels:
+def read_labels(path: "str | Path | IO[bytes]") -> PlateLabels:
     """The objects a G-code file labels, and where their blocks are.
 
     Parameters
     ----------
-    path : str or Path
+    path : str, Path or binary file
         A text G-code file (a binary .bgcode has no labels read here: it gives none).
 
     Returns
@@ -158,9 +158,13 @@ def read_labels(path: str | Path) -> PlateLabels:
         The file cannot be read.
     """
     try:
-        data = Path(path).read_bytes()
+        if hasattr(path, "read"):  # a binary file open on it (the daemon's private copy)
+            path.seek(0)
+            data = path.read()
+        else:
+            data = Path(path).read_bytes()
     except OSError as exc:
-        raise GcodeError(f"cannot read: {exc.strerror or exc}", str(path)) from None
+        raise GcodeError(f"cannot read: {exc.strerror or exc}", str(getattr(path, "name", path))) from None
     if data[:4] == b"GCDE" or not any(m in data for m in (b"printing object", _MESH, b"M486", b"m486")):
         return PlateLabels(total_lines=data.count(b"\n") + 1)
     m486 = _scan(data, "m486")
@@ -203,7 +207,8 @@ def _comment_line(scan: _Scan, line: bytes, number: int) -> None:
             if name == NONMESH:
                 scan.end(number)
             else:
-                scan.start(scan.object("cura", name, name, number), number)
+                base = name.replace("\\", "/").rsplit("/", 1)[-1] or name  # CuraEngine's CLI writes the path it was given
+                scan.start(scan.object("cura", name, base, number), number)
         elif line.startswith(_LAYER):
             scan.end(number)
 

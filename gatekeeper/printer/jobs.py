@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from threading import Event
@@ -42,6 +42,8 @@ __all__ = [
     "scan_gcode",
     "file_line_of",
     "release_stream",
+    "with_extra",
+    "takes_m486",
     "release_sd",
     "list_sd",
     "hold_notice",
@@ -254,7 +256,7 @@ def scan_gcode(source: GcodeSource, *, name: str | None = None, max_length: int 
 def release_stream(link: "PrinterLink", gcode_path: GcodeSource, *,
                    progress: Callable[[int, int, int], None] | None = None,
                    cancel: Event | None = None, finish_with_m400: bool = True,
-                   name: str | None = None) -> "StreamResult":
+                   name: str | None = None, extra: dict[int, list[str]] | None = None) -> "StreamResult":
     """Stream a G-code file over the link, one acknowledged line at a time, reading it as it goes.
 
     Parameters
@@ -265,11 +267,14 @@ def release_stream(link: "PrinterLink", gcode_path: GcodeSource, *,
         Append ``M400`` (wait for moves to finish): its ok is the moment the print is done.
     name : str or None
         What errors call the file (default: its path).
+    extra : dict or None
+        Commands to send after file line N (0: before the first), as `with_extra` merges them:
+        the M486 cancels of a plate printed without some of its objects (gcode/objects.m486_plan).
 
     Returns
     -------
     StreamResult
-        lines_acked counts the file's lines and the final M400; resends and recoveries.
+        lines_acked counts the file's lines, the extra commands and the final M400; resends and recoveries.
 
     Raises
     ------
@@ -284,22 +289,48 @@ def release_stream(link: "PrinterLink", gcode_path: GcodeSource, *,
 
     limit = max_command_length(link.firmware)  # Klipper takes longer lines (gcode/words.py)
     total = scan_gcode(gcode_path, name=name, max_length=limit) + (1 if finish_with_m400 else 0)
-    commands = (command for _number, command in iter_gcode_program(gcode_path, name=name, max_length=limit))
+    total += sum(len(commands) for commands in (extra or {}).values())
+    program = with_extra(iter_gcode_program(gcode_path, name=name, max_length=limit), extra)
+    commands = (command for _number, command in program)
     if finish_with_m400:
         commands = itertools.chain(commands, ["M400"])
     try:
         return link.stream(commands, total=total, progress=progress, cancel=cancel)
     except PrinterLinkError as exc:
-        exc.file_line = _file_line_at(gcode_path, exc.last_acked, name, limit)
+        exc.file_line = _file_line_at(gcode_path, exc.last_acked, name, limit, extra)
         raise
 
 
-def _file_line_at(source: GcodeSource, acked: int, name: str | None, max_length: int | None = None) -> int:
+def with_extra(program: Iterable[tuple[int, str]], extra: dict[int, list[str]] | None) -> Iterator[tuple[int, str]]:
+    """(file line, command) of `program` with ``extra[N]``'s commands after file line N (0: first).
+
+    An extra command carries the file line it follows; those after the last command come last.
+    """
+    pending = sorted((extra or {}).items())
+    at = 0
+    for number, command in program:
+        while at < len(pending) and pending[at][0] < number:
+            yield from ((pending[at][0], c) for c in pending[at][1])
+            at += 1
+        yield number, command
+    for line, commands in pending[at:]:
+        yield from ((line, c) for c in commands)
+
+
+def takes_m486(link: "PrinterLink") -> bool:
+    """Does the firmware run M486 (cancel objects)? A bare ``M486`` changes nothing where it does;
+    Marlin without CANCEL_OBJECTS, Prusa MK3S firmware and Klipper answer "Unknown ..." to it."""
+    return not any("unknown" in line.lower() for line in link.command("M486"))
+
+
+def _file_line_at(source: GcodeSource, acked: int, name: str | None, max_length: int | None = None,
+                  extra: dict[int, list[str]] | None = None) -> int:
     """The file line of command number `acked`, read again from the file (nothing of it is kept)."""
     last = 0
     if acked <= 0:
         return 0
-    for count, (number, _command) in enumerate(iter_gcode_program(source, name=name, max_length=max_length), start=1):
+    program = with_extra(iter_gcode_program(source, name=name, max_length=max_length), extra)
+    for count, (number, _command) in enumerate(program, start=1):
         last = number
         if count == acked:
             break

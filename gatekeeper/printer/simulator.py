@@ -50,6 +50,7 @@ from gatekeeper.printer.sim.faults import FaultInjector, FaultPlan
 from gatekeeper.printer.sim.heaters import Heaters
 from gatekeeper.printer.sim.identities import Identity, get_identity
 from gatekeeper.printer.sim.motion import Motion
+from gatekeeper.printer.sim.objects import CancelObjects
 from gatekeeper.printer.sim.params import Params, parse_command
 from gatekeeper.printer.sim.reports import Reports
 from gatekeeper.printer.sim.sdcard import SdCard
@@ -168,6 +169,7 @@ class VirtualPrinter:
         self.motion = Motion(self)
         self.sd = SdCard(self, sd_dir)
         self.reports = Reports(self)
+        self.objects = CancelObjects(self)
 
     # -- the parts' interface --------------------------------------------------------------
     def register(self, code: str, handler: Callable[[Params], str | None]) -> None:
@@ -308,6 +310,7 @@ class VirtualPrinter:
         self.heaters.reset()
         self.motion.reset()
         self.sd.reset()
+        self.objects.reset()
         conn = self._conn
         if conn is not None:
             conn.rx.discard_arrived()

@@ -161,7 +161,8 @@ KLIPPER = Identity(
     capabilities=(),
     banner=(),  # the pseudo-tty of klippy prints nothing when a host opens it
     # M28/M29/M30 are known to virtual_sdcard.py, which refuses them ("!! SD write not supported").
-    unsupported=frozenset({"M211", "M503", "M92", "M155", "M524", "M862.1", "M862.2", "M862.3"}),
+    # M486: Klipper cancels objects by EXCLUDE_OBJECT; M486 only through a macro of one's own
+    unsupported=frozenset({"M211", "M503", "M92", "M155", "M524", "M862.1", "M862.2", "M862.3", "M486"}),
     steps_per_mm={"X": 80.0, "Y": 80.0, "Z": 400.0, "E": 93.0},
 )
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from typing import TYPE_CHECKING
 
@@ -42,6 +43,7 @@ class Motion:
         self.steps_per_mm = dict(self.printer.identity.steps_per_mm)
         self._moves: deque[float] = deque()  # simulated end times of queued moves
         self.moves_done = 0
+        self.extruded_xy = array("f")  # x, y of the end of every extruding move, in order (what was laid)
 
     # -- planner ----------------------------------------------------------------------------
     def _queue_move(self, duration_s: float) -> None:
@@ -90,6 +92,9 @@ class Motion:
             target["E"] = values["E"] if (self.absolute and self.e_absolute) else self.position["E"] + values["E"]
         if values["F"] is not None and values["F"] > 0:
             self.feedrate_mm_min = values["F"]
+        if self.printer.objects.skipping:  # a cancelled object: no motion, E's position taken as reached
+            self.position["E"] = target["E"]
+            return
         moving = [a for a in AXES if target[a] != self.position[a]]
         if self.printer.identity.style == "klipper" and any(a not in self.homed for a in moving):
             self.printer.error(p.KLIPPER_MUST_HOME.format(x=target["X"], y=target["Y"], z=target["Z"], e=target["E"]))
@@ -100,6 +105,8 @@ class Motion:
                     target[axis] = min(max(target[axis], 0.0), size)  # Marlin clamps to soft limits
         distance = math.sqrt(sum((target[a] - self.position[a]) ** 2 for a in AXES)) or abs(
             target["E"] - self.position["E"])
+        if target["E"] > self.position["E"] and (target["X"], target["Y"]) != (self.position["X"], self.position["Y"]):
+            self.extruded_xy.extend((target["X"], target["Y"]))
         self.position = target
         if distance > 0:
             self._queue_move(distance / (self.feedrate_mm_min / 60.0))

@@ -16,7 +16,7 @@ __all__ = ["Reports", "QUIET_CODES"]
 # (acceleration and jerk limits, linear advance, progress, flow/speed factors, units, beeps,
 # mesh leveling); the simulation keeps no state for them.
 QUIET_CODES = ("G21", "G29", "G80", "M17", "M73", "M75", "M76", "M77", "M149", "M201", "M203", "M204",
-               "M205", "M220", "M221", "M300", "M302", "M413", "M486", "M500", "M501", "M502", "M900",
+               "M205", "M220", "M221", "M300", "M302", "M413", "M500", "M501", "M502", "M900",
                "M907", "T0")
 
 
