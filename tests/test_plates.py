@@ -7,13 +7,17 @@ box, and the simulated Marlin printer, told to cancel the box (M486), lays none 
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 import plate_slicing
+from gatekeeper.commands.analyze import format_summary
 from gatekeeper.gcode.objects import find_objects, m486_plan, read_labels, write_object_gcode
 from gatekeeper.judge import JudgeOptions, judge_job
 from gatekeeper.printer.jobs import release_stream
 from gatekeeper.printer.link import PrinterLink
+from gatekeeper.report.plate import objects_html
 from test_daemon_helpers import new_sim
 
 
@@ -70,8 +74,12 @@ def test_the_hold_names_the_leaky_object_and_only_it(leaky_prusa):
     assert box.decision == "hold" and box.watertight is False
     leak = box.leaks[0]
     assert x1 - 3.5 <= leak.x_mm <= x1 + 1.0 and y0 <= leak.y_mm <= y1  # at the cut
-    dumped = report.to_json()
-    assert '"objects"' in dumped and '"box.stl"' in dumped
+    dumped = json.loads(report.to_json())
+    assert [(o["name"], o["decision"]) for o in dumped["objects"]] == [("bracket.stl", "release"), ("box.stl", "hold")]
+    text = format_summary(report)
+    assert "object 1    'box.stl' (prusaslicer): HOLD" in text and "'bracket.stl' (prusaslicer): RELEASE" in text
+    page = objects_html(report)
+    assert page.count('<tr class="fail">') == 1 and "box.stl" in page and "watertight: air inside" in page
 
 
 def test_each_object_alone_is_the_plate_with_the_others_moves_gone(prusa_plate, tmp_path):

@@ -272,6 +272,9 @@ def format_summary(report) -> str:
     t = report.timings_s
     lines.append(f"time         load {t.load:.2f} s, analysis {t.analysis:.2f} s, reference {t.reference:.2f} s, "
                  f"total {t.total:.2f} s")
+    from gatekeeper.report.plate import objects_text
+
+    lines.extend(objects_text(report))
     lines.append(f"verdict      {v.decision.upper()}")
     lines.extend(f"  reason:  {reason}" for reason in v.reasons)
     lines.extend(f"  warning: {warning}" for warning in v.warnings)

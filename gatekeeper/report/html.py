@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from gatekeeper.report.json import write_atomic
+from gatekeeper.report.plate import objects_html
 from gatekeeper.report.layout import graph_columns
 from gatekeeper.report.points import quantise, sample_points, tag_points
 from gatekeeper.report.slices import choose_layers, encode_view, worst_layer
@@ -297,6 +298,7 @@ def render_html(outcome, **limits) -> str:
 <main>
 {views}
 {_verdict_section(report)}
+{objects_html(report)}
 {_analysis_section(report)}
 {_resolution_section(report)}
 {_model_section(report)}
