@@ -8,6 +8,8 @@ is held naming the box; released by a person with --skip-object, or by itself wi
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 import plate_slicing
@@ -77,6 +79,8 @@ def test_skip_held_prints_the_plate_without_its_held_object_by_itself(tmp_path, 
     judged = [t for t in job.transitions if t.to_state == "ready"][-1]
     assert "without held object(s) 'box.stl'" in judged.reason
     assert any(w.startswith("object 'box.stl': watertight") for w in job.warnings)
+    written = json.loads((root / job.reports["json"]).read_text())  # the job's own JSON report, per object
+    assert [(o["name"], o["decision"]) for o in written["objects"]] == [("bracket.stl", "release"), ("box.stl", "hold")]
     assert _laid(printer, box) == 0 and _laid(printer, _bracket(path)) > 100
 
 
