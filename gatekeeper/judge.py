@@ -207,7 +207,7 @@ def _judge_plate(outcome: AnalysisOutcome, gcode: Path, resolution, settings, op
         return one.report, decide(one.report, [], options, gcode, unfit=one.unfit)
 
     objects, failed = judge_objects(gcode, labels, judge_one)
-    verdict = plate_verdict(outcome.report.verdict, objects, failed)
+    verdict = plate_verdict(outcome.report.verdict, objects, failed, labelled=len(labels.objects))
     outcome.report = outcome.report.model_copy(update={"verdict": verdict, "objects": objects})
     return outcome
 

@@ -18,9 +18,11 @@ from typing import Callable
 from gatekeeper.errors import GcodeError
 from gatekeeper.results import AnalysisReport, PlateObjectResult, RuleResult, Verdict
 
-__all__ = ["judge_objects", "plate_verdict", "object_reason", "objects_to_skip", "firmware_cancels", "MAX_LEAKS"]
+__all__ = ["judge_objects", "plate_verdict", "object_reason", "objects_to_skip", "firmware_cancels", "MAX_LEAKS",
+           "MAX_OBJECTS"]
 
 MAX_LEAKS = 3  # leaks kept per object in the report (the verdict's sentence names the first)
+MAX_OBJECTS = 32  # objects judged apart at most: one analysis each; Marlin cancels objects 0..31 only
 
 JudgeOne = Callable[[Path], tuple[AnalysisReport, Verdict]]
 
@@ -38,7 +40,8 @@ def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateO
     gcode : Path
         The plate's G-code.
     labels : gatekeeper.gcode.objects.PlateLabels
-        Its objects (`read_labels`); nothing is judged apart unless it has two or more.
+        Its objects (`read_labels`); nothing is judged apart unless it has two or more, and at
+        most MAX_OBJECTS (a plate of more is judged whole, `plate_verdict` says so).
     judge_one : callable
         path -> (report, verdict): the judge's analysis and rules on one object's G-code.
 
@@ -54,7 +57,7 @@ def judge_objects(gcode: Path, labels, judge_one: JudgeOne) -> tuple[list[PlateO
 
     results: list[PlateObjectResult] = []
     failed: list[RuleResult] = []
-    if not labels.labelled:
+    if not labels.labelled or len(labels.objects) > MAX_OBJECTS:
         return results, failed
     with tempfile.TemporaryDirectory(prefix="gatekeeper-plate-") as work:
         for obj in labels.objects:
@@ -84,7 +87,8 @@ def _result(obj, report: AnalysisReport, verdict: Verdict) -> PlateObjectResult:
         watertight=report.empty.watertight, leaks=list(report.empty.leaks[:MAX_LEAKS]))
 
 
-def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules: list[RuleResult]) -> Verdict:
+def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules: list[RuleResult],
+                  labelled: int = 0) -> Verdict:
     """The plate's verdict from its whole analysis' verdict and its objects' verdicts.
 
     Parameters
@@ -95,6 +99,8 @@ def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules
     object_rules : list of RuleResult
         The rules some object failed alone (`judge_objects`): the whole plate's sentences of
         these rules are the objects' (named there), not the plate's.
+    labelled : int
+        How many objects the G-code labels (more than MAX_OBJECTS: a warning says the plate was judged whole).
 
     Returns
     -------
@@ -103,6 +109,9 @@ def plate_verdict(whole: Verdict, objects: list[PlateObjectResult], object_rules
         held object's, named; warnings likewise. rules: the whole plate's, then the objects'
         failed ones (each object reason ends with its rule's sentence); the rule files: the plate's.
     """
+    if labelled > MAX_OBJECTS:
+        note = f"the plate labels {labelled} objects: judged as a whole (at most {MAX_OBJECTS} are judged apart)"
+        return whole.model_copy(update={"warnings": list(whole.warnings) + [note]})
     if not objects:
         return whole
     names = {r.name for r in object_rules}

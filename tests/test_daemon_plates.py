@@ -112,3 +112,22 @@ def test_a_firmware_that_answers_m486_unknown_gets_nothing(tmp_path, leaky_plate
     assert job.state == "held", job.reason
     assert "answered M486 with 'Unknown command'" in job.reason
     assert not any(c.startswith("G1") for c in printer.executed)
+
+
+def test_an_sd_release_never_skips_an_object(tmp_path, leaky_plate, capsys):
+    """An SD upload sends the file as it is, every object in it: the plate stays held whole."""
+    from gatekeeper.cli import main
+
+    path, _ = leaky_plate
+    printer, url = new_sim(clock_speed=1e5)
+    root = tmp_path / "queue"
+    drop(root, "plate.gcode", path.read_bytes())
+    job = run_once(make_config(root, url, printer={"release": "sd"},
+                               objects=ObjectSettings(skip_held=True, firmware_cancels=True)))[0]
+    assert job.state == "held" and job.skip_objects == []
+    site = write_config_file(tmp_path / "gatekeeper.toml", root, printer={"release": "sd"},
+                             objects={"firmware_cancels": True})
+    assert main(["jobs", "release", str(job.id), "--config", str(site), "--skip-object", "box.stl",
+                 "--reason", "print the bracket"]) == 2
+    assert "objects are skipped in a stream only" in capsys.readouterr().err
+    assert list(printer.sd.folder.iterdir()) == [] and job_lines(printer.executed) == []  # nothing uploaded

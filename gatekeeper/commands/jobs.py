@@ -134,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
             origin = ((job.resolution or {}).get("sources") or {}).get("profile")
             if origin or (job.resolution or {}).get("profile"):  # no profile: the generic defaults
                 print(f"  profile:  {job.resolution.get('profile') or 'generic'}" + (f" ({origin})" if origin else ""))
+            if job.skip_objects:
+                print(f"  without:  {', '.join(repr(n) for n in job.skip_objects)} (the firmware cancels them: M486)")
             if job.settings is not None and job.settings.flags():
                 print(f"  settings: {job.settings.flags()}")
             if job.report:

@@ -134,6 +134,9 @@ def release_job(queue: Queue, job_id: int, reason: str | None, *, config: Daemon
         mode = "stream" if wanted in ("auto", "handoff") else wanted
     done = "released UNCHECKED (no analysis, no G-code checks)" if job.state == "queued" else "released"
     skipped = _objects_to_skip(queue, job, list(skip_objects), config)
+    if skipped and mode != "stream":
+        raise QueueError(f"job {job.id}: objects are skipped in a stream only ([printer] release = {mode!r} "
+                         "sends the file as it is, every object in it)")
     if skipped:
         done += " without object(s) " + ", ".join(repr(n) for n in skipped)
     return queue.transition(job.id, "ready", by_a_person(done, text), expect={job.state}, actor=who or actor(),

@@ -279,6 +279,10 @@ class PrinterRunner(threading.Thread):
             if self._wrong_printer(job, source):  # reads that private copy: the bytes it checks are the ones sent
                 return
             mode = job.release_mode or "stream"
+            if job.skip_objects and mode != "stream":  # only a stream can tell the firmware to cancel them
+                reason = f"objects to skip ({', '.join(job.skip_objects)}) need a stream release, not {mode}"
+                self._finish(job, "held", reason, decision="hold", reasons=[reason])
+                return
             try:
                 job = self.queue.transition(job.id, "releasing", f"releasing to {self.settings.port} ({mode})",
                                             expect={"ready"})

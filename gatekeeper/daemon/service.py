@@ -435,7 +435,9 @@ class Daemon:
             display_names={str(self.queue.file_path(job, f)): f.name for f in job.files},
             sha256={str(self.queue.file_path(job, f)): f.sha256 for f in job.files if f.role in ("model", "gcode")},
             policy=cfg.policy.mode,
-            skip_held=cfg.objects.skip_held, firmware_cancels=cfg.objects.firmware_cancels,
+            # objects are cancelled in a stream only: an SD upload or a hand-off sends every object
+            skip_held=cfg.objects.skip_held and cfg.printer.release in ("auto", "stream"),
+            firmware_cancels=cfg.objects.firmware_cancels,
         )
         self.worker.submit(request)
         self._analysing = job.id

@@ -157,60 +157,76 @@ def read_labels(path: "str | Path | IO[bytes]") -> PlateLabels:
     GcodeError
         The file cannot be read.
     """
+    shown = str(getattr(path, "name", path))
     try:
         if hasattr(path, "read"):  # a binary file open on it (the daemon's private copy)
-            path.seek(0)
-            data = path.read()
-        else:
-            data = Path(path).read_bytes()
+            return _read_labels(path)
+        with open(path, "rb") as fh:
+            return _read_labels(fh)
     except OSError as exc:
-        raise GcodeError(f"cannot read: {exc.strerror or exc}", str(getattr(path, "name", path))) from None
-    if data[:4] == b"GCDE" or not any(m in data for m in (b"printing object", _MESH, b"M486", b"m486")):
-        return PlateLabels(total_lines=data.count(b"\n") + 1)
-    m486 = _scan(data, "m486")
-    names = _scan(data, "comments") if m486.labels.objects else None
-    scan = m486 if m486.labels.objects else _scan(data, "comments")
-    if names is not None:  # M486 blocks, named by the comments inside them when M486 A gives none
-        _name_from(scan, names)
+        raise GcodeError(f"cannot read: {exc.strerror or exc}", shown) from None
+
+
+_MARKERS = (b"printing object", _MESH, b"M486", b"m486")
+_CHUNK = 1 << 20
+
+
+def _has_markers(fh: IO[bytes]) -> bool:
+    """Does the file hold any label at all? A chunked search: a plate without labels costs one read."""
+    fh.seek(0)
+    if fh.read(4) == b"GCDE":  # binary G-code: its labels are inside compressed blocks
+        return False
+    fh.seek(0)
+    tail = b""
+    while chunk := fh.read(_CHUNK):
+        window = tail + chunk
+        if any(m in window for m in _MARKERS):
+            return True
+        tail = window[-16:]
+    return False
+
+
+def _read_labels(fh: IO[bytes]) -> PlateLabels:
+    if not _has_markers(fh):
+        return PlateLabels()
+    fh.seek(0)
+    m486, comments = _Scan(), _Scan()
+    number = 0
+    for number, raw in enumerate(fh, start=1):
+        line = raw.strip()
+        if line.startswith(b";"):
+            _comment_line(comments, line, number)
+        elif b"M486" in line[:12].upper():
+            _m486_line(m486, line, number)
+    for scan in (m486, comments):
+        scan.end(number + 1)
+        scan.labels.total_lines = number
+        for start, end, index in scan.labels.blocks:
+            next(o for o in scan.labels.objects if o.index == index).lines += end - start
+    scan = m486 if m486.labels.objects else comments
+    if scan is m486:  # M486 blocks, named by the comments inside them when M486 A gives none
+        _name_from(m486, comments)
     _finish_names(scan)
     return scan.labels
 
 
-def _scan(data: bytes, kind: str) -> _Scan:
-    scan = _Scan()
-    number = 0
-    for number, raw in enumerate(data.split(b"\n"), start=1):
-        line = raw.strip()
-        if kind == "comments":
-            _comment_line(scan, line, number)
-        elif line[:4].upper() == b"M486" or b"M486" in line[:12].upper():
-            _m486_line(scan, line, number)
-    scan.end(number + 1)
-    scan.labels.total_lines = number
-    for start, end, index in scan.labels.blocks:
-        obj = next(o for o in scan.labels.objects if o.index == index)
-        obj.lines += end - start
-    return scan
-
-
 def _comment_line(scan: _Scan, line: bytes, number: int) -> None:
-    if line.startswith(b";"):
-        m = _PRUSA_START.match(line)
-        if m is not None:
-            key = m.group(1).decode("utf-8", "replace")
-            base, key = _prusa_name(key)
-            scan.start(scan.object("prusaslicer", key, base, number), number)
-        elif _PRUSA_STOP.match(line):
+    m = _PRUSA_START.match(line)
+    if m is not None:
+        key = m.group(1).decode("utf-8", "replace")
+        base, key = _prusa_name(key)
+        scan.start(scan.object("prusaslicer", key, base, number), number)
+    elif _PRUSA_STOP.match(line):
+        scan.end(number)
+    elif line.startswith(_MESH):
+        name = line[len(_MESH):].decode("utf-8", "replace").strip()
+        if name == NONMESH:
             scan.end(number)
-        elif line.startswith(_MESH):
-            name = line[len(_MESH):].decode("utf-8", "replace").strip()
-            if name == NONMESH:
-                scan.end(number)
-            else:
-                base = name.replace("\\", "/").rsplit("/", 1)[-1] or name  # CuraEngine's CLI writes the path it was given
-                scan.start(scan.object("cura", name, base, number), number)
-        elif line.startswith(_LAYER):
-            scan.end(number)
+        else:
+            base = name.replace("\\", "/").rsplit("/", 1)[-1] or name  # CuraEngine's CLI writes the path it was given
+            scan.start(scan.object("cura", name, base, number), number)
+    elif line.startswith(_LAYER):
+        scan.end(number)
 
 
 def _m486_line(scan: _Scan, line: bytes, number: int) -> None:
