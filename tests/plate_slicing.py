@@ -72,6 +72,26 @@ def prusa_plate() -> Path:
     return _cached("prusa-slicer", PRUSA_ARGS, make)
 
 
+def prusa_mk3s_plate() -> Path:
+    """The same plate with the PrusaResearch MK3S preset as PrusaSlicer's wizard selects it (no option
+    of ours: the vendor's print presets label objects)."""
+    from prusa_presets import preset_ini
+
+    bundle = slicing.prusa_profiles() / "PrusaResearch.ini"
+    printer = "Original Prusa i3 MK3S & MK3S+"
+
+    def make(work: Path) -> Path:
+        out, ini = work / "plate.gcode", work / "preset.ini"
+        preset_ini(bundle, printer, ini)
+        cmd = [slicing.slicer_path("prusa-slicer"), "--export-gcode", "--merge", "--load", str(ini),
+               *map(str, _meshes(work, None)), "--output", str(out)]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=slicing.SLICE_TIMEOUT_S)
+        if done.returncode != 0 or not out.is_file():
+            raise RuntimeError(f"prusa-slicer failed: {(done.stdout + done.stderr)[-800:]}")
+        return out
+    return _cached("prusa-slicer", [printer, hashlib.sha256(bundle.read_bytes()).hexdigest()], make)
+
+
 def cura_plate() -> Path:
     """The bracket and the box on one CuraEngine plate (the Ender-3 configuration), 50 mm apart."""
     config = slicing.load_matrix().configs["cura-ender3"]
@@ -119,7 +139,7 @@ def leaky(path: Path, out: Path, name: str = "box.stl") -> tuple[Path, tuple[flo
     return out, (x0, y0, x1, y1)
 
 
-def missing(slicer: str) -> str | None:
-    """Why `slicer` cannot slice here, or None."""
-    config = slicing.Config("plates", slicer, {"machine": "creality_ender3"} if slicer == "cura-engine" else {})
-    return slicing.missing(config)
+def missing(slicer: str, bundle: str | None = None) -> str | None:
+    """Why `slicer` (with PrusaSlicer's vendor `bundle`) cannot slice here, or None."""
+    spec = {"machine": "creality_ender3"} if slicer == "cura-engine" else {"bundle": bundle} if bundle else {}
+    return slicing.missing(slicing.Config("plates", slicer, spec))

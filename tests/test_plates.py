@@ -98,6 +98,18 @@ def test_each_object_alone_is_the_plate_with_the_others_moves_gone(prusa_plate, 
     assert report.model.bounds_mm[1][2] < 7.0 and report.model.bounds_mm[0][1] > box_extent[3]
 
 
+def test_the_vendor_mk3s_preset_labels_the_plate_by_itself():
+    """PrusaSlicer's PrusaResearch print presets set gcode_label_objects: a user's plate is labelled as sliced."""
+    reason = plate_slicing.missing("prusa-slicer", bundle="PrusaResearch")
+    if reason:
+        pytest.skip(reason)
+    path = plate_slicing.prusa_mk3s_plate()
+    assert [o.name for o in read_labels(path).objects] == ["bracket.stl", "box.stl"]
+    report = judge_job(None, path, JudgeOptions(profile=_profile("prusa-mk3s"))).report
+    assert report.verdict.decision == "release", report.verdict.reasons
+    assert [(o.name, o.decision) for o in report.objects] == [("bracket.stl", "release"), ("box.stl", "release")]
+
+
 def test_cura_mesh_labels_judge_each_mesh(cura_plate, tmp_path):
     labels = read_labels(cura_plate)
     assert [(o.name, o.label) for o in labels.objects] == [("bracket.stl", "cura"), ("box.stl", "cura")]
