@@ -155,24 +155,32 @@ def test_the_simulator_cancels_an_object_told_by_m486(leaky_prusa, skip):
         assert _laid_in(printer, extent) > 100 and not any(c.startswith("M486") for c in printer.executed)
 
 
-def test_a_plate_labelled_with_m486_is_read_and_skipped_by_its_own_numbers(prusa_plate, tmp_path):
-    """The same plate as PrusaSlicer 2.6+ labels it for the firmware (M486 S/A around each object)."""
-    lines = []
-    for line in prusa_plate.read_text().splitlines():
+def _as_m486(plate, path):
+    """`plate` as PrusaSlicer 2.6+ labels it for the firmware: M486 S/A around each object, M486 T first."""
+    lines = ["M486 T2"]
+    for line in plate.read_text().splitlines():
         if line.startswith("; printing object "):
             name = line.split("; printing object ", 1)[1].split(" id:")[0]
-            number = 0 if name == "bracket.stl" else 1
-            lines += [f"M486 S{number}", f"M486 A{name}"]
+            lines += [f"M486 S{0 if name == 'bracket.stl' else 1}", f"M486 A{name}"]
         elif line.startswith("; stop printing object"):
             lines.append("M486 S-1")
         else:
             lines.append(line)
-    lines.insert(lines.index("G21 ; set units to millimeters") if "G21 ; set units to millimeters" in lines else 1,
-                 "M486 T2")
-    path = tmp_path / "m486.gcode"
     path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_plate_labelled_with_m486_is_read_and_skipped_by_its_own_numbers(leaky_prusa, tmp_path):
+    leaky, extent = leaky_prusa
+    path = _as_m486(leaky, tmp_path / "m486.gcode")
     labels = read_labels(path)
     assert labels.m486 and [(o.index, o.name, o.label) for o in labels.objects] == [(0, "bracket.stl", "m486"),
                                                                                      (1, "box.stl", "m486")]
     plan = m486_plan(labels, [1])
-    assert plan == {labels.resets[0]: ["M486 P1"]}  # after its own M486 T, which clears what came before
+    assert plan == {1: ["M486 P1"]}  # after the file's own M486 T (line 1), which clears what came before
+    report = judge_job(None, path, JudgeOptions()).report
+    assert [r.split(":", 1)[0] for r in report.verdict.reasons] == ["object 'box.stl'"]
+    printer, url = new_sim(clock_speed=1e6)
+    with PrinterLink.open(url, timeout_s=5.0, quiet_s=0.2) as link:
+        release_stream(link, path, extra=plan)
+    assert _laid_in(printer, extent) == 0 and printer.objects.names == {0: "bracket.stl", 1: "box.stl"}
