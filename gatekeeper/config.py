@@ -124,8 +124,17 @@ class AnalysisSettings(_Strict):
     timeout_s: float = Field(600.0, gt=0, le=MAX_WAIT_S)  # an analysis running longer is stopped and the job failed
     worker_max_jobs: int = Field(50, gt=0)  # the worker process is replaced after this many jobs (bounded memory)
     workers: int | None = Field(None, ge=1)  # processes per analysis; None: one per core (at most 4) for big models
+    # analyses at once; "auto": one per core (cores // workers); memory decides each start (docs/daemon.md)
+    jobs: int | Literal["auto"] = "auto"
     reports: list[Literal["html", "png", "json"]] = Field(default_factory=lambda: ["json", "html", "png"])
     toolpaths: StrictBool = False  # also analyse the G-code's toolpaths when a job has a model and G-code
+
+    @field_validator("jobs", mode="before")
+    @classmethod
+    def _jobs(cls, value: Any) -> Any:
+        if value == "auto" or (type(value) is int and value >= 1):  # type(): true is no number of jobs
+            return value
+        raise ValueError('must be "auto" or a whole number of at least 1 (analyses at once)')
 
 
 class NotifySettings(_Strict):
@@ -278,7 +287,7 @@ def config_from_text(text: str, *, source: str = "<config>") -> DaemonConfig:
         key = ".".join(str(p) for p in loc if isinstance(p, str)) or "(top level)"
         line = line_of(key_lines(text), tuple(p for p in loc if isinstance(p, str)))
         where = f"line {line}: " if line else ""
-        message = first["msg"]
+        message = first["msg"].removeprefix("Value error, ")  # a validator's own sentence, as written
         if first["type"] == "extra_forbidden":
             message = "unknown key"
         more = len(exc.errors()) - 1

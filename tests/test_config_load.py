@@ -59,6 +59,19 @@ def test_analysis_workers_default_to_the_cores_and_take_a_number(tmp_path):
     assert load_config(path).analysis.workers == 1
 
 
+def test_analysis_jobs_default_to_auto_and_take_a_whole_number_or_auto(tmp_path):
+    assert DaemonConfig().analysis.jobs == "auto"  # by the cores at start; memory decides each start
+    path = tmp_path / "gk.toml"
+    path.write_text("[analysis]\njobs = 2\nworkers = 1\n")
+    assert load_config(path).analysis.jobs == 2
+    for bad in ("0", "1.5", "true", '"all"'):
+        path.write_text(f"[analysis]\njobs = {bad}\n")
+        with pytest.raises(ConfigError) as info:
+            load_config(path)
+        assert str(info.value) == (f'{path}: line 2: analysis.jobs: must be "auto" or a whole number of at least 1 '
+                                   "(analyses at once)")
+
+
 def test_defaults_without_a_file():
     config = load_config(None)
     assert config == DaemonConfig()

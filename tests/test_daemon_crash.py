@@ -24,8 +24,22 @@ def pty_printer():
         yield served
 
 
-def _config(tmp_path: Path, root: Path) -> Path:
-    return write_config_file(tmp_path / "gatekeeper.toml", root)
+def _config(tmp_path: Path, root: Path, **sections) -> Path:
+    return write_config_file(tmp_path / "gatekeeper.toml", root, **sections)
+
+
+def _at_once(jobs: int) -> None:
+    if jobs > 1 and len(os.sched_getaffinity(0)) < jobs:
+        pytest.skip(f"{jobs} analyses at once need {jobs} cores")
+
+
+def _bracket_stl(k: int) -> bytes:
+    """The bracket moved k mm: other bytes, so jobs k = 0, 1 are not merged as duplicates."""
+    return good_bracket().apply_translation([float(k), 0.0, 0.0]).export(file_type="stl")
+
+
+def _analysing(root: Path, jobs: int) -> bool:
+    return (root / "journal.sqlite3").exists() and sum(j.state == "analysing" for j in queue_jobs(root)) == jobs
 
 
 def _settle(printer, quiet_s: float = 0.3) -> None:
@@ -69,32 +83,42 @@ def _job(root: Path, state: str):
     return next((j for j in queue_jobs(root) if j.state == state), None) if (root / "journal.sqlite3").exists() else None
 
 
-def test_kill_9_during_analysis_then_restart_analyses_it_again(tmp_path, pty_printer):
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_kill_9_during_analysis_then_restart_analyses_it_again(tmp_path, pty_printer, jobs):
+    _at_once(jobs)
     printer, device = pty_printer
     root = tmp_path / "queue"
-    config = _config(tmp_path, root)
-    drop(root, "crash.stl", good_bracket().export(file_type="stl"))
-    commands = gcode_commands(drop(root, "crash.gcode", "\n".join(bracket_gcode()) + "\n"))
+    # several jobs: none waits for a clear bed, so each one's stream can be checked
+    config = _config(tmp_path, root, analysis={"jobs": jobs}, printer={"reconnect_s": 0.3, "require_clear": jobs == 1})
+    streams = []
+    for k in range(jobs):
+        drop(root, f"crash{k}.stl", _bracket_stl(k))
+        gcode = "\n".join(bracket_gcode(origin_mm=(100.0 + 10 * k, 100.0))) + "\n"
+        streams.append(gcode_commands(drop(root, f"crash{k}.gcode", gcode)))
     log = tmp_path / "daemon.log"
     proc = start_watch(config, device, log)
     try:
-        wait_for(lambda: _job(root, "analysing"), what="the job to be analysing")
+        wait_for(lambda: _analysing(root, jobs), what=f"{jobs} job(s) to be analysing")
         workers = _children(proc.pid)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert workers, "the analysis runs in a child process"
-    wait_for(lambda: all(_gone(w) for w in workers), 10, what="the worker to die with the daemon")
+    assert len(workers) >= jobs, "each analysis runs in a child process of its own"
+    wait_for(lambda: all(_gone(w) for w in workers), 10, what="the workers to die with the daemon")
     assert job_lines(printer.executed) == []
     restarted = start_watch(config, device, log, "--once")
     assert restarted.wait(60) == 0, log.read_text()
-    (job,) = queue_jobs(root)
-    assert job.state == "awaiting_clear", (job.reason, log.read_text())
-    assert any(t.reason.startswith("analysed again") for t in job.transitions)
-    assert [t.to_state for t in job.transitions].count("analysing") == 2
-    assert_streamed_exactly_once(printer.executed, commands)
+    found = sorted(queue_jobs(root), key=lambda j: j.id)
+    assert [j.name for j in found] == [f"crash{k}" for k in range(jobs)]
+    for job in found:
+        assert job.state == ("awaiting_clear" if jobs == 1 else "done"), (job.reason, log.read_text())
+        assert any(t.reason.startswith("analysed again") for t in job.transitions)
+        assert [t.to_state for t in job.transitions].count("analysing") == 2
+    for commands in streams:
+        assert_streamed_exactly_once(printer.executed, commands)
+    assert job_lines(printer.executed) == sum(streams, [])  # one after the other, in arrival order
     _assert_consistent(root)
 
 
@@ -154,23 +178,28 @@ def test_sigterm_during_a_stream_stops_after_the_acknowledged_line_and_makes_saf
     _assert_consistent(root)
 
 
-def test_sigterm_during_analysis_leaves_the_job_queued_for_the_next_start(tmp_path, pty_printer):
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_sigterm_during_analysis_leaves_the_job_queued_for_the_next_start(tmp_path, pty_printer, jobs):
+    _at_once(jobs)
     printer, device = pty_printer
     root = tmp_path / "queue"
-    config = _config(tmp_path, root)
-    drop(root, "later.stl", good_bracket().export(file_type="stl"))
+    config = _config(tmp_path, root, analysis={"jobs": jobs})
+    for k in range(jobs):
+        drop(root, f"later{k}.stl", _bracket_stl(k))
     log = tmp_path / "daemon.log"
     proc = start_watch(config, device, log)
     try:
-        wait_for(lambda: _job(root, "analysing"), what="the job to be analysing")
+        wait_for(lambda: _analysing(root, jobs), what=f"{jobs} job(s) to be analysing")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(30) == 0, log.read_text()
     finally:
         if proc.poll() is None:
             proc.kill()
-    (job,) = queue_jobs(root)
-    assert job.state == "queued" and "SIGTERM" in job.reason and "analysed again" in job.reason
+    found = queue_jobs(root)
+    assert len(found) == jobs
+    for job in found:
+        assert job.state == "queued" and "SIGTERM" in job.reason and "analysed again" in job.reason
+        assert [t.to_state for t in job.transitions][-2:] == ["analysing", "queued"]
+        assert job.folder.startswith("work/") and (root / job.folder / f"{job.name}.stl").is_file()
     assert "stopping: the gatekeeper service stopped (SIGTERM)" in log.read_text()  # the log says why
     assert job_lines(printer.executed) == []
-    assert [t.to_state for t in job.transitions][-2:] == ["analysing", "queued"]
-    assert job.folder.startswith("work/") and (root / job.folder / "later.stl").is_file()

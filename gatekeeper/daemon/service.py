@@ -6,7 +6,8 @@ on one thread, ticks every `watch.poll_s`:
 1. ingest: complete files from the watcher are grouped by stem (a model waits
    `pairing_wait_s` for its G-code; with --once, files present at start-up are all there is
    and pair at once) and claimed into the journal as jobs;
-2. analyse: the oldest queued job goes to the worker process (one at a time);
+2. analyse: the oldest queued jobs go to worker processes, `[analysis] jobs` at once, while
+   cores and memory allow (analysis_pool.py), in arrival order;
 3. collect: a finished analysis becomes `held`, `failed`, `released` (handoff) or `ready`;
 4. release: the oldest ready job goes to the printer thread when the printer is free (no
    job releasing, printing or awaiting a clear bed), the queue is not paused, and no
@@ -32,6 +33,8 @@ from pathlib import Path
 
 from gatekeeper.config import DaemonConfig
 from gatekeeper.port_defaults import DEFAULT_SIM_PORT, SIM_PORT_PREFIX
+from gatekeeper.daemon.analysis_memory import estimate_mb
+from gatekeeper.daemon.analysis_pool import AnalysisPool, machine_cores, plan_limits
 from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
 from gatekeeper.daemon.printer_runner import PrinterRunner
@@ -96,8 +99,9 @@ class Daemon:
     observe : bool
         Run the watchdog observer (False: periodic scans only).
     worker : AnalysisWorker or None
-        An analysis worker process to use (and leave running) instead of starting one; lets
-        several short runs in one process (tests, batch scripts) share one warm worker.
+        An analysis worker process to use (and leave running) as the first of the pool instead
+        of starting one; lets several short runs in one process (tests, batch scripts) share
+        one warm worker.
     """
 
     def __init__(self, config: DaemonConfig, *, once: bool = False, observe: bool = True,
@@ -111,8 +115,8 @@ class Daemon:
         self.observe = observe
         self.queue: Queue | None = None
         self.runner: PrinterRunner | None = None
-        self.worker: AnalysisWorker | None = worker
-        self._own_worker = worker is None
+        self._given_worker = worker
+        self.pool: AnalysisPool | None = None
         self.watcher: IncomingWatcher | None = None
         self.notifier: Notifier | None = None
         self.http = None  # gatekeeper.http.server.HttpServer when [http] listen is set
@@ -123,7 +127,7 @@ class Daemon:
         self._lock_fd: int | None = None
         self._first_poll_done = False
         self._sd_to_check: list[int] = []
-        self._analysing: int | None = None
+        self._memory_wait_logged: set[int] = set()  # jobs whose wait for memory was logged (once each)
         self._stuck_logged: set[int] = set()  # jobs whose failed move was logged (once each)
         self._next_move_retry = 0.0
         self.events: list[tuple[int, str, str]] = []  # (job id, state, reason) as they happened, for the demo
@@ -208,11 +212,12 @@ class Daemon:
         self.runner = PrinterRunner(cfg.printer, self.queue, on_finished=self._printer_finished, profile=cfg.profile)
         self._status = StatusPublisher(self.queue.root, self.runner)
         self._recover()
-        if self._own_worker:
-            self.worker = AnalysisWorker(timeout_s=cfg.analysis.timeout_s, max_jobs=cfg.analysis.worker_max_jobs)
-        else:
-            self.worker.timeout_s = cfg.analysis.timeout_s
-        self.worker.warm()
+        limits = plan_limits(cfg.analysis.jobs, cfg.analysis.workers, machine_cores())
+        for note in limits.notes:
+            log.warning("%s", note)
+        self.pool = AnalysisPool(limits, timeout_s=cfg.analysis.timeout_s, max_jobs=cfg.analysis.worker_max_jobs,
+                                 first=self._given_worker)
+        self.pool.warm()
         self.watcher = IncomingWatcher(self.queue.incoming, settle_s=cfg.watch.settle_s,
                                        rescan_s=cfg.watch.rescan_s, observe=self.observe)
         self.watcher.start()
@@ -241,16 +246,15 @@ class Daemon:
         if self.runner is not None:
             self.runner.stop(self._stop_reason)
             self.runner.join(timeout=max(30.0, self.config.printer.timeout_s))
-        if self.worker is not None:
-            if self.worker.busy and self._analysing is not None:
+        if self.pool is not None:
+            for job_id in self.pool.running:
                 try:
-                    self.queue.transition(self._analysing, "queued",
+                    self.queue.transition(job_id, "queued",
                                           f"{self._stop_reason} during the analysis; it is analysed again at the next start",
                                           expect={"analysing"})
                 except GatekeeperError:
                     pass
-            if self._own_worker or self.worker.busy:
-                self.worker.stop()
+            self.pool.stop()
         if self.notifier is not None:
             self.notifier.wait()
         if self.queue is not None:
@@ -401,17 +405,34 @@ class Daemon:
                 self._finished(job, logged=True)
 
     def _analyse(self) -> None:
-        if self.worker.busy or self._stopping.is_set():
-            return
-        if not self.runner.first_attempt.is_set():
+        """Start the oldest queued jobs while a slot, a core and the memory are free (in arrival
+        order: a job that does not fit yet is not overtaken by a smaller one)."""
+        if self._stopping.is_set() or not self.runner.first_attempt.is_set():
             return  # the printer's answers (nozzle, build volume) take part in the resolution
-        job = self.queue.first("queued")
-        if job is None:
-            return
-        job = self._move(job.id, "analysing", "analysis started", expect={"queued"})
-        if job is None:
-            return
-        self._report(job)
+        for _ in range(self.pool.limits.jobs):
+            job = self.queue.first("queued")
+            if job is None:
+                return
+            processes = self.pool.share(self.queue.count(["queued"]))
+            if processes is None:
+                return
+            estimate = estimate_mb(self._request(job))
+            fits, available = self.pool.fits(estimate)
+            if not fits:
+                if job.id not in self._memory_wait_logged:
+                    self._memory_wait_logged.add(job.id)
+                    log.info("job %d %s waits for memory: its analysis may need %.0f MB, %.0f MB are available "
+                             "beside the %d running", job.id, _shown(job.name), estimate, available, len(self.pool.running))
+                return
+            moved = self._move(job.id, "analysing", "analysis started", expect={"queued"})
+            if moved is None:
+                continue
+            self._memory_wait_logged.discard(job.id)
+            self._report(moved)
+            self.pool.submit(self._request(moved), processes, estimate)
+
+    def _request(self, job: JobRecord) -> JudgeRequest:
+        """What the worker needs to judge `job`: its files, the config, the printer's answers."""
         cfg = self.config
         info = self.runner.info
         mine = job.settings or JobSettings()  # a person's settings for this job win over the config
@@ -419,7 +440,7 @@ class Daemon:
         def pick(value, configured):
             return configured if value is None else value
 
-        request = JudgeRequest(
+        return JudgeRequest(
             job_id=job.id, name=job.name,
             model_path=_str(self.queue.file_path(job, "model")),
             gcode_path=_str(self.queue.file_path(job, "gcode")),
@@ -439,15 +460,10 @@ class Daemon:
             skip_held=cfg.objects.skip_held and cfg.printer.release in ("auto", "stream"),
             firmware_cancels=cfg.objects.firmware_cancels,
         )
-        self.worker.submit(request)
-        self._analysing = job.id
 
     def _collect(self) -> None:
-        result = self.worker.poll()
-        if result is None:
-            return
-        self._analysing = None
-        self._judged(result)
+        for result in self.pool.poll():
+            self._judged(result)
 
     def _judged(self, result: JudgeResult) -> None:
         root = self.queue.root
@@ -604,7 +620,7 @@ class Daemon:
 
     def _idle(self) -> bool:
         """--once: nothing left that can progress without a person."""
-        if not self._first_poll_done or self.watcher.pending() or self._groups or self.worker.busy:
+        if not self._first_poll_done or self.watcher.pending() or self._groups or self.pool.busy:
             return False
         if not self.runner.first_attempt.is_set() or not self.runner.idle or self._sd_to_check:
             return False

@@ -63,6 +63,7 @@ class JudgeRequest:
     policy: str = "enforce"  # [policy] mode: "advisory" releases a job held on advice alone (gatekeeper/policy.py)
     skip_held: bool = False  # [objects] skip_held: a plate prints without its held objects where it can
     firmware_cancels: bool | None = None  # [objects] firmware_cancels (None: the profile's cancel_objects)
+    max_workers: int | None = None  # the daemon's share of the cores for this job (None: all of them)
 
 
 @dataclass
@@ -122,7 +123,9 @@ def _check_bytes(request: JudgeRequest, when: str) -> None:
 def _judge(request: JudgeRequest) -> JudgeResult:
     from gatekeeper.judge import JudgeOptions, judge_job
     from gatekeeper.profile_selection import choose_profile
+    from gatekeeper.topology.parallel import limit_workers
 
+    limit_workers(request.max_workers)  # other analyses may run beside this one
     choice = choose_profile(request.profile, request.printer_info)  # "auto": what the printer says it is
     info = None
     if request.printer_info:
@@ -304,7 +307,7 @@ def worker_main(parent_pid: int, request_fd: int, result_fd: int) -> None:
 
 
 class AnalysisWorker:
-    """One analysis at a time in a child process; `submit`, then `poll` until a result comes.
+    """One analysis at a time in a child process (the daemon runs several: analysis_pool.py); `submit`, then `poll` until a result comes.
 
     Parameters
     ----------
@@ -332,6 +335,12 @@ class AnalysisWorker:
     @property
     def pid(self) -> int | None:
         return None if self._process is None else self._process.pid
+
+    def rss_mb(self) -> float | None:
+        """The worker process's resident memory now (MB; None when it is not running)."""
+        from gatekeeper.daemon.analysis_memory import proc_kb_field
+
+        return None if self.pid is None else proc_kb_field(f"/proc/{self.pid}/status", "VmRSS")
 
     def _ensure(self) -> None:
         import subprocess

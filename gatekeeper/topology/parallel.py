@@ -26,17 +26,27 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["plan_parts", "usable_workers", "choose_workers", "run_forked", "die_with_parent", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
+__all__ = ["plan_parts", "usable_workers", "limit_workers", "choose_workers", "run_forked", "die_with_parent", "pack_ragged", "unpack_ragged", "MAX_WORKERS"]
 
 MAX_WORKERS = 4  # a Raspberry Pi 4/5 has four cores; beyond that the merge and the fork dominate
 _COUNTER = struct.Struct("q")
 _PARENT_SHARE = 0.94
 
 
+_limit: int | None = None  # this process's share of the cores (limit_workers), None: all of them
+
+
+def limit_workers(n: int | None) -> None:
+    """Let the analyses of this process use at most `n` processes (None: no limit beyond the
+    cores). The daemon's analysis worker sets its share of the cores before each job."""
+    global _limit
+    _limit = None if n is None else max(1, int(n))
+
+
 def usable_workers(requested: int | None) -> int:
     """How many processes an analysis may use: `requested` (None: one per core, at most
     MAX_WORKERS), or 1 where forking is not possible or not safe (no os.fork, or other threads
-    running in this process)."""
+    running in this process); never more than limit_workers allows."""
     if requested is not None and requested < 1:
         raise ValueError(f"workers must be at least 1, got {requested}")
     if not hasattr(os, "fork") or threading.active_count() > 1:
@@ -46,8 +56,8 @@ def usable_workers(requested: int | None) -> int:
             cores = len(os.sched_getaffinity(0))
         except (AttributeError, OSError):
             cores = os.cpu_count() or 1
-        return max(1, min(cores, MAX_WORKERS))
-    return int(requested)
+        return max(1, min(cores, MAX_WORKERS, _limit or cores))
+    return min(int(requested), _limit or int(requested))
 
 
 # A split forks a process per part and merges the parts' graphs: some 20 ms, which a small job

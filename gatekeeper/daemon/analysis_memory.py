@@ -1,0 +1,142 @@
+"""How much memory a job's analysis may take, told before it starts, and how much the machine has.
+
+`estimate_mb(request)` reads only what is cheap in the daemon's main process: the files' sizes
+(a gzip file's own length field), the triangles of a binary STL and its bounding box (a strided
+read of its vertices), and the resolution the daemon knows (config > printer > profile). The
+analysis streams layer by layer, so its peak is the worker's imports, plus the mesh's own
+arrays, plus one layer's grid. The terms and how they were measured: docs/daemon.md.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+
+__all__ = ["estimate_mb", "mem_available_mb", "proc_kb_field", "JobSize", "job_size", "peak_mb"]
+
+# Measured on this machine (docs/daemon.md, "How much memory an analysis takes"): peak RSS of a
+# fresh worker process judging one job with its reports, less nothing; rounded up.
+BASE_MB = 160.0  # the worker's imports, the reports and the sampling batches of a small job
+MB_PER_MILLION_FACES = 900.0  # the mesh, its sorted copies and per-triangle sample counts
+MB_PER_MILLION_CELLS = 60.0  # one layer's raster, labels and the layer below, per million xy cells
+MB_PER_GCODE_MB = 6.0  # G-code: the parsed moves and their toolpath samples, per MB of file
+BYTES_PER_FACE = {".stl": 250.0, ".obj": 60.0, ".off": 50.0, ".ply": 50.0, ".3mf": 150.0}  # text formats
+DEFAULT_FOOTPRINT_MM = (250.0, 210.0)  # no build volume known: a common bed
+_UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}  # models.load.UNITS_MM, without importing the loaders
+_FLOOR_AXES = {"z": (0, 1), "y": (0, 2), "x": (1, 2)}  # up axis -> the file's axes that lie on the bed
+_CHUNK_FACES = 1 << 20  # a binary STL's corners are read this many triangles at a time
+
+
+class JobSize:
+    """What the estimate is made of: triangles, xy cells of one layer, G-code MB."""
+
+    def __init__(self, faces: float = 0.0, cells: float = 0.0, gcode_mb: float = 0.0):
+        self.faces, self.cells, self.gcode_mb = faces, cells, gcode_mb
+
+
+def peak_mb(size: JobSize) -> float:
+    """The estimated peak resident memory (MB) of a worker analysing a job of `size`."""
+    return (BASE_MB + MB_PER_MILLION_FACES * size.faces / 1e6 + MB_PER_MILLION_CELLS * size.cells / 1e6
+            + MB_PER_GCODE_MB * size.gcode_mb)
+
+
+def estimate_mb(request) -> float:
+    """`peak_mb(job_size(request))`; a file that cannot be read costs BASE_MB (it is held at once)."""
+    try:
+        return peak_mb(job_size(request))
+    except (OSError, ValueError):
+        return BASE_MB
+
+
+def job_size(request) -> JobSize:
+    """The JobSize of a JudgeRequest (worker.py) from its files and the resolution the daemon knows."""
+    xy_mm, footprint = _resolution(request)
+    size = JobSize()
+    if request.gcode_path:
+        size.gcode_mb = _inflated_bytes(Path(request.gcode_path)) / 1e6
+        size.cells = (footprint[0] / xy_mm) * (footprint[1] / xy_mm)
+    if request.model_path:
+        faces, box = _mesh_facts(Path(request.model_path), request.up)
+        size.faces = faces
+        scale = _UNIT_MM.get(request.units, 1.0)
+        x, y = (box[0] * scale, box[1] * scale) if box is not None else footprint
+        size.cells = max(size.cells, (min(x, footprint[0]) / xy_mm + 2) * (min(y, footprint[1]) / xy_mm + 2))
+    return size
+
+
+def _resolution(request) -> tuple[float, tuple[float, float]]:
+    """(xy mm, (x, y) mm of the bed) from the job's profile, the config and the printer, as the worker merges them."""
+    from gatekeeper.profile import resolve_resolution
+    from gatekeeper.profile_selection import choose_profile
+
+    try:
+        profile = choose_profile(request.profile, request.printer_info).profile
+        res = resolve_resolution(profile=profile, cli=request.cli_resolution, printer=request.printer_hints)
+    except Exception:  # noqa: BLE001 - the worker reports a bad profile; the estimate only needs a number
+        from gatekeeper.profile import resolve_resolution as again
+
+        res = again(cli=request.cli_resolution, printer=request.printer_hints)
+    bed = res.build_volume_mm or DEFAULT_FOOTPRINT_MM
+    return res.xy_mm, (float(bed[0]), float(bed[1]))
+
+
+def _inflated_bytes(path: Path) -> int:
+    """The file's size, or for gzip its trailer's length of the data (mod 4 GiB, as gzip writes it)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        if f.read(2) != b"\x1f\x8b" or size < 18:
+            return size
+        f.seek(-4, os.SEEK_END)
+        return max(size, struct.unpack("<I", f.read(4))[0])
+
+
+def _mesh_facts(path: Path, up: str) -> tuple[float, tuple[float, float] | None]:
+    """(triangles, extent on the bed in file units, or None) of a model file, reading little of it."""
+    name = path.name.lower()
+    suffix = Path(name.removesuffix(".gz")).suffix
+    size = _inflated_bytes(path)
+    if suffix == ".stl" and not name.endswith(".gz"):
+        binary = _binary_stl(path, size)
+        if binary is not None:
+            faces, extent = binary
+            a, b = _FLOOR_AXES.get(up, (0, 1))
+            return faces, (extent[a], extent[b])
+    return size / BYTES_PER_FACE.get(suffix, 50.0), None
+
+
+def _binary_stl(path: Path, size: int) -> tuple[float, list[float]] | None:
+    """A binary STL's triangle count and x, y, z extent (its corners read in chunks), or None when it is not one."""
+    import numpy as np
+
+    with open(path, "rb") as f:
+        head = f.read(84)
+    if len(head) < 84 or 84 + 50 * struct.unpack("<I", head[80:84])[0] != size:
+        return None
+    faces = (size - 84) // 50
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    mesh = np.memmap(path, dtype=record, mode="r", offset=84, shape=(faces,)) if faces else np.zeros(0, record)
+    for start in range(0, faces, _CHUNK_FACES):
+        corners = mesh["corners"][start:start + _CHUNK_FACES].reshape(-1, 3)
+        low, high = np.fmin(low, np.nanmin(corners, axis=0)), np.fmax(high, np.nanmax(corners, axis=0))
+    del mesh
+    extent = [float(h - lo) if h >= lo else 0.0 for lo, h in zip(low, high)]
+    return float(faces), extent
+
+
+def mem_available_mb(meminfo: str = "/proc/meminfo") -> float | None:
+    """The kernel's MemAvailable (MB): memory a new process can take without swapping; None where unknown."""
+    return proc_kb_field(meminfo, "MemAvailable")
+
+
+def proc_kb_field(path: str, key: str) -> float | None:
+    """The `key:` line of a /proc file that counts in kB (meminfo, a process's status), in MB; None where unknown."""
+    try:
+        with open(path, encoding="ascii") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError):
+        pass
+    return None
