@@ -1,6 +1,6 @@
 """Benchmark of the daemon's own costs, each against a baseline measured in the same run.
 
-    python benchmarks/bench_daemon.py [--jobs 20] [--repeat 3]
+    python benchmarks/bench_daemon.py [--jobs 20] [--repeat 3] [--corpus DIR] [--only stream,jobs,queue,journal]
 
 Prints, from one run on this machine:
 - stream: G-code lines per second through the daemon (journal progress twice a second,
@@ -10,6 +10,10 @@ Prints, from one run on this machine:
 - jobs: seconds from "dropped in incoming/" to "judged" for --jobs small models through
   `gatekeeper watch --once` in-process (watcher, journal, worker process, reports), against
   `judge()` called in a loop in this process on the same files (the analysis alone);
+- queue: jobs per second through `gatekeeper watch --once` in-process for --queue-files real
+  files (the corpus's readable ones, manifest.csv's suggested_verdict other than "reject",
+  repeated with distinct bytes), judged 1 and then 2 at once (`[analysis] jobs`), default
+  resolution and reports: the ratio is what a second analysis slot gives on this machine;
 - journal: crash-consistent state changes per second (intent, folder rename, commit, all
   with synchronous=FULL) against bare SQLite INSERT + COMMIT of the same settings.
 """
@@ -17,6 +21,9 @@ Prints, from one run on this machine:
 from __future__ import annotations
 
 import argparse
+import csv
+import os
+import zipfile
 import shutil
 import sqlite3
 import sys
@@ -31,12 +38,13 @@ sys.path.insert(0, str(ROOT))
 __all__ = ["main"]
 
 
-def _config(root: Path, port: str):
-    from gatekeeper.config import DaemonConfig, PrinterSettings, ResolutionSettings, WatchSettings
+def _config(root: Path, port: str, jobs: int = 1):
+    from gatekeeper.config import AnalysisSettings, DaemonConfig, PrinterSettings, ResolutionSettings, WatchSettings
 
     return DaemonConfig(queue=root, printer=PrinterSettings(port=port, require_clear=False),
                         resolution=ResolutionSettings(layer_height_mm=0.5, xy_mm=0.5),
-                        watch=WatchSettings(settle_s=0.0, pairing_wait_s=0.2, poll_s=0.02))
+                        watch=WatchSettings(settle_s=0.0, pairing_wait_s=0.2, poll_s=0.02),
+                        analysis=AnalysisSettings(jobs=jobs))
 
 
 def _sim():
@@ -107,6 +115,69 @@ def bench_jobs(work: Path, count: int) -> tuple[float, float]:
     return direct, through
 
 
+def readable_corpus(corpus: Path) -> list[Path]:
+    """The corpus files manifest.csv does not expect to be rejected as unreadable (non-empty, suggested_verdict != reject)."""
+    with open(corpus / "manifest.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [corpus / r["file"] for r in rows if r["suggested_verdict"] != "reject" and int(r["bytes"] or 0) > 0]
+
+
+def distinct_copy(source: Path, target: Path, k: int) -> None:
+    """`source` as `target` with bytes of its own (a tag where the format ignores it), so no copy merges with another."""
+    data, tag = source.read_bytes(), f"copy {k}"
+    suffix = source.suffix.lower()
+    if suffix == ".3mf":
+        target.write_bytes(data)
+        with zipfile.ZipFile(target, "a") as archive:
+            archive.comment = tag.encode()
+        return
+    if suffix == ".stl" and len(data) >= 84 and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little"):
+        data = data[:60] + tag.encode().ljust(20)[:20] + data[80:]  # a binary STL header's free text
+    elif suffix == ".ply":
+        data = data.replace(b"\n", f"\ncomment {tag}\n".encode(), 1)  # after "ply"
+    elif suffix in (".obj", ".off"):
+        data = data.rstrip(b"\r\n") + f"\n# {tag}\n".encode()
+    else:  # ASCII STL: trailing blank lines
+        data = data + b"\n" * (k + 1)
+    target.write_bytes(data)
+
+
+def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int]]:
+    """Seconds for `count` corpus copies through a daemon judging `at_once` jobs at a time, and the final states."""
+    from gatekeeper.config import AnalysisSettings, DaemonConfig, PrinterSettings, WatchSettings
+    from gatekeeper.daemon.queue import Queue
+    from gatekeeper.daemon.service import Daemon
+
+    files = readable_corpus(corpus)
+    root = work / f"queue{at_once}"
+    Queue(root).close()
+    for k in range(count):
+        source = files[k % len(files)]
+        distinct_copy(source, root / "incoming" / f"{k:03d}-{source.name}", k)
+    _printer, port = _sim()
+    config = DaemonConfig(queue=root, printer=PrinterSettings(port=port), watch=WatchSettings(settle_s=0.0),
+                          analysis=AnalysisSettings(jobs=at_once))  # otherwise the defaults users have
+    start = time.perf_counter()
+    Daemon(config, once=True).run()
+    seconds = time.perf_counter() - start
+    jobs = Queue(root, create=False).jobs()
+    assert len(jobs) == count, f"{len(jobs)} jobs from {count} files: some merged or were lost"
+    _same_verdict_for_every_copy(jobs, len(files))
+    states: dict[str, int] = {}
+    for job in jobs:
+        states[job.state] = states.get(job.state, 0) + 1
+    return seconds, states
+
+
+def _same_verdict_for_every_copy(jobs, sources: int) -> None:
+    """The copies of one file are judged alike: the tag that makes their bytes differ changed nothing."""
+    by_source: dict[int, set] = {}
+    for job in jobs:
+        by_source.setdefault(int(job.name[:3]) % sources, set()).add((job.state, job.decision))
+    odd = {k: v for k, v in by_source.items() if len(v) > 1}
+    assert not odd, f"copies of one file judged differently: {odd}"
+
+
 def bench_journal(work: Path, count: int = 300) -> tuple[float, float]:
     from gatekeeper.daemon.queue import Queue
 
@@ -136,25 +207,55 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--corpus", type=Path, default=os.environ.get("GATEKEEPER_CORPUS"),
+                        help="the model corpus folder with manifest.csv (default: $GATEKEEPER_CORPUS)")
+    parser.add_argument("--queue-files", type=int, default=200)
+    parser.add_argument("--only", default="stream,jobs,queue,journal", help="comma-separated parts to run")
     args = parser.parse_args(argv)
+    parts = set(args.only.split(","))
+    if "queue" in parts and (args.corpus is None or not (Path(args.corpus) / "manifest.csv").is_file()):
+        parser.error("queue: --corpus DIR (or GATEKEEPER_CORPUS) must name the corpus folder with its manifest.csv")
     import logging
 
     logging.getLogger("gatekeeper").setLevel(logging.WARNING)
     work = Path(tempfile.mkdtemp(prefix="gatekeeper-bench-daemon-"))
     try:
-        direct_lps, daemon_lps, lines = bench_stream(work, args.repeat)
-        print(f"stream  {lines} lines: daemon {daemon_lps:,.0f} lines/s, release_stream alone {direct_lps:,.0f} "
-              f"lines/s -> ratio {daemon_lps / direct_lps:.2f}")
-        direct, through = bench_jobs(work, args.jobs)
-        print(f"jobs    {args.jobs} models: daemon --once {through:.2f} s ({through / args.jobs * 1000:.0f} ms/job), "
-              f"judge() in a loop {direct:.2f} s -> overhead {through / direct:.2f}x "
-              f"(+{(through - direct) / args.jobs * 1000:.0f} ms/job, worker start-up included)")
-        ours, bare = bench_journal(work)
-        print(f"journal state changes with a folder move: {ours:,.0f}/s, bare SQLite commits {bare:,.0f}/s "
-              f"-> ratio {ours / bare:.2f}")
+        if "stream" in parts:
+            direct_lps, daemon_lps, lines = bench_stream(work, args.repeat)
+            print(f"stream  {lines} lines: daemon {daemon_lps:,.0f} lines/s, release_stream alone {direct_lps:,.0f} "
+                  f"lines/s -> ratio {daemon_lps / direct_lps:.2f}")
+        if "jobs" in parts:
+            direct, through = bench_jobs(work, args.jobs)
+            print(f"jobs    {args.jobs} models: daemon --once {through:.2f} s ({through / args.jobs * 1000:.0f} ms/job), "
+                  f"judge() in a loop {direct:.2f} s -> overhead {through / direct:.2f}x "
+                  f"(+{(through - direct) / args.jobs * 1000:.0f} ms/job, worker start-up included)")
+        if "queue" in parts:
+            print_queue(work, Path(args.corpus), args.queue_files)
+        if "journal" in parts:
+            ours, bare = bench_journal(work)
+            print(f"journal state changes with a folder move: {ours:,.0f}/s, bare SQLite commits {bare:,.0f}/s "
+                  f"-> ratio {ours / bare:.2f}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0
+
+
+def print_queue(work: Path, corpus: Path, count: int) -> None:
+    rates, before = {}, _loadavg()
+    for at_once in (1, 2):
+        seconds, states = bench_queue(work, corpus, count, at_once)
+        rates[at_once] = count / seconds
+        shown = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
+        print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {rates[at_once]:.2f} jobs/s ({shown})")
+    print(f"queue   2 at once / 1 at once: {rates[2] / rates[1]:.2f}x (/proc/loadavg before {before}, after {_loadavg()}; "
+          f"{os.cpu_count()} cores)")
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
 
 
 if __name__ == "__main__":

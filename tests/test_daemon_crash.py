@@ -109,7 +109,7 @@ def test_kill_9_during_analysis_then_restart_analyses_it_again(tmp_path, pty_pri
     wait_for(lambda: all(_gone(w) for w in workers), 10, what="the workers to die with the daemon")
     assert job_lines(printer.executed) == []
     restarted = start_watch(config, device, log, "--once")
-    assert restarted.wait(60) == 0, log.read_text()
+    assert restarted.wait(60 * jobs) == 0, log.read_text()  # a bound for a loaded machine, not a timing
     found = sorted(queue_jobs(root), key=lambda j: j.id)
     assert [j.name for j in found] == [f"crash{k}" for k in range(jobs)]
     for job in found:

@@ -17,7 +17,7 @@ import pytest
 import trimesh
 
 from gatekeeper.daemon import analysis_pool
-from gatekeeper.daemon.analysis_memory import BASE_MB, estimate_mb, job_size, mem_available_mb
+from gatekeeper.daemon.analysis_memory import BASE_MB, BYTES_PER_FACE, estimate_mb, job_size, mem_available_mb
 from gatekeeper.daemon.analysis_pool import AnalysisPool, Limits, machine_cores, plan_limits
 from gatekeeper.daemon.worker import JudgeRequest
 from gatekeeper.samples import bracket_gcode, good_bracket
@@ -77,22 +77,43 @@ def test_the_estimate_reads_a_binary_stls_box_and_grows_with_the_cells(tmp_path)
     size = job_size(_request(small, cli_resolution=fdm))
     assert size.faces == 12 and size.cells == pytest.approx((20 / 0.4 + 2) * (20 / 0.4 + 2))
     assert estimate_mb(_request(small, cli_resolution=fdm)) < estimate_mb(_request(wide, cli_resolution=fdm))
-    fine, coarse = (estimate_mb(_request(wide, cli_resolution=r)) - BASE_MB for r in (resin, fdm))
-    assert fine > 40 * coarse  # 64 times the cells of a layer at 0.05 mm as at 0.4 mm
+    size_wide = job_size(_request(wide, cli_resolution=fdm))
+    fine, coarse = (job_size(_request(wide, cli_resolution=r)).cells for r in (resin, fdm))
+    assert fine / coarse == pytest.approx(64, rel=0.05)  # the cells of a layer at 0.05 mm against 0.4 mm
+    assert estimate_mb(_request(wide, cli_resolution=resin), 2) > estimate_mb(_request(wide, cli_resolution=resin))
     tall = job_size(_request(wide, cli_resolution=fdm, up="y"))  # 180 x 10 on the bed
     assert tall.cells == pytest.approx((180 / 0.4 + 2) * (10 / 0.4 + 2))
+    box = trimesh.creation.box(extents=(180, 150, 10))
+    box.apply_translation(-box.bounds[0])
+    for name, kind in (("wide.obj", "obj"), ("wide-ascii.stl", "stl_ascii")):  # text meshes: their vertex lines
+        text = box.export(file_type=kind)
+        (tmp_path / name).write_bytes(text.encode() if isinstance(text, str) else text)
+        assert job_size(_request(tmp_path / name, cli_resolution=fdm)).cells == pytest.approx(size_wide.cells), name
 
 
 def test_the_estimate_of_unreadable_or_compressed_files(tmp_path):
     broken = tmp_path / "broken.stl"
     broken.write_bytes(b"\x00" * 80 + struct.pack("<I", 1000) + b"short")  # says 1000 triangles, holds none
-    assert job_size(_request(broken)).faces == pytest.approx(len(broken.read_bytes()) / 250)  # read as text
+    assert job_size(_request(broken)).faces == pytest.approx(len(broken.read_bytes()) / BYTES_PER_FACE[".stl"])  # as text
     import gzip
 
     packed = tmp_path / "m.stl.gz"
     packed.write_bytes(gzip.compress(b"solid x\n" + b" " * 1_000_000))
-    assert job_size(_request(packed)).faces == pytest.approx((1_000_008) / 250)  # the inflated size counts
+    assert job_size(_request(packed)).faces == pytest.approx(1_000_008 / BYTES_PER_FACE[".stl"])  # the inflated size
     assert estimate_mb(_request(tmp_path / "gone.stl")) == BASE_MB
+
+
+def test_a_2_gb_pi_runs_small_jobs_side_by_side_but_one_resin_job_at_a_time(tmp_path):
+    """MemAvailable 1.5 GB: four FDM-size analyses fit together, a second resin-size one does not."""
+    part = _box_stl(tmp_path / "part.stl", (120, 80, 40))
+    fdm = estimate_mb(_request(part, cli_resolution={"layer_height_mm": 0.2, "xy_mm": 0.4}))
+    resin = estimate_mb(_request(part, cli_resolution={"layer_height_mm": 0.05, "xy_mm": 0.05}))
+    starting = BASE_MB  # what a worker holds before its analysis grows
+    assert analysis_pool.room_for(fdm, [(fdm, starting)] * 3, 0.0, 1500.0)
+    assert resin > 1500.0  # alone it still runs (as one worker always did); nothing starts beside it
+    assert not analysis_pool.room_for(resin, [(resin, starting)], 0.0, 1500.0)
+    assert not analysis_pool.room_for(fdm, [(resin, starting)], 0.0, 1500.0)
+    assert analysis_pool.room_for(fdm, [(resin, resin)], 0.0, 1500.0 + fdm)  # once it holds all it will
 
 
 def test_mem_available_is_read_from_meminfo(tmp_path):

@@ -15,17 +15,21 @@ from pathlib import Path
 
 __all__ = ["estimate_mb", "mem_available_mb", "proc_kb_field", "JobSize", "job_size", "peak_mb"]
 
-# Measured on this machine (docs/daemon.md, "How much memory an analysis takes"): peak RSS of a
-# fresh worker process judging one job with its reports, less nothing; rounded up.
-BASE_MB = 160.0  # the worker's imports, the reports and the sampling batches of a small job
-MB_PER_MILLION_FACES = 900.0  # the mesh, its sorted copies and per-triangle sample counts
-MB_PER_MILLION_CELLS = 60.0  # one layer's raster, labels and the layer below, per million xy cells
-MB_PER_GCODE_MB = 6.0  # G-code: the parsed moves and their toolpath samples, per MB of file
-BYTES_PER_FACE = {".stl": 250.0, ".obj": 60.0, ".off": 50.0, ".ply": 50.0, ".3mf": 150.0}  # text formats
+# Fitted above the peak RSS of a fresh worker judging each corpus file and 15 real slicer
+# G-code files with its reports, at 0.2/0.4 and 0.05/0.05 mm (docs/daemon.md, "How much memory").
+BASE_MB = 95.0  # a worker process with the analysis imported, before its first job (measured 90-91)
+BATCH_MB = 160.0  # per process of an analysis: the sampling batches and reports of a job (measured up to 150)
+MB_PER_MILLION_FACES = 450.0  # the mesh as loaded, with its sorted copies (measured 430 at 100k faces)
+MB_PER_MILLION_CELLS = 600.0  # per process: one layer's grid and the layer below (measured 505-580)
+MB_PER_GCODE_MB = 6.0  # the parsed moves of a G-code file, per MB of file (measured 6.2 at 18 MB)
+# Bytes of file per triangle, the corpus's smallest of each format rounded down (so triangles are over-counted)
+BYTES_PER_FACE = {".stl": 160.0, ".obj": 35.0, ".off": 24.0, ".ply": 24.0, ".3mf": 8.0}
 DEFAULT_FOOTPRINT_MM = (250.0, 210.0)  # no build volume known: a common bed
 _UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}  # models.load.UNITS_MM, without importing the loaders
 _FLOOR_AXES = {"z": (0, 1), "y": (0, 2), "x": (1, 2)}  # up axis -> the file's axes that lie on the bed
 _CHUNK_FACES = 1 << 20  # a binary STL's corners are read this many triangles at a time
+_WINDOWS, _WINDOW_BYTES = 64, 1 << 14  # a text mesh's vertex lines are read in 64 windows of 16 kB spread over it
+_VERTEX_PREFIX = {".stl": b"vertex", ".obj": b"v"}  # the text formats whose vertex lines say what they are
 
 
 class JobSize:
@@ -35,16 +39,17 @@ class JobSize:
         self.faces, self.cells, self.gcode_mb = faces, cells, gcode_mb
 
 
-def peak_mb(size: JobSize) -> float:
-    """The estimated peak resident memory (MB) of a worker analysing a job of `size`."""
-    return (BASE_MB + MB_PER_MILLION_FACES * size.faces / 1e6 + MB_PER_MILLION_CELLS * size.cells / 1e6
-            + MB_PER_GCODE_MB * size.gcode_mb)
+def peak_mb(size: JobSize, processes: int = 1) -> float:
+    """The estimated peak resident memory (MB) of a worker analysing a job of `size` with
+    `processes` processes (each forked part has its own batches and layer grid)."""
+    per_process = BATCH_MB + MB_PER_MILLION_CELLS * size.cells / 1e6
+    return BASE_MB + processes * per_process + MB_PER_MILLION_FACES * size.faces / 1e6 + MB_PER_GCODE_MB * size.gcode_mb
 
 
-def estimate_mb(request) -> float:
-    """`peak_mb(job_size(request))`; a file that cannot be read costs BASE_MB (it is held at once)."""
+def estimate_mb(request, processes: int = 1) -> float:
+    """`peak_mb(job_size(request), processes)`; a file that cannot be read costs BASE_MB (it is held at once)."""
     try:
-        return peak_mb(job_size(request))
+        return peak_mb(job_size(request), processes)
     except (OSError, ValueError):
         return BASE_MB
 
@@ -96,13 +101,45 @@ def _mesh_facts(path: Path, up: str) -> tuple[float, tuple[float, float] | None]
     name = path.name.lower()
     suffix = Path(name.removesuffix(".gz")).suffix
     size = _inflated_bytes(path)
-    if suffix == ".stl" and not name.endswith(".gz"):
-        binary = _binary_stl(path, size)
-        if binary is not None:
-            faces, extent = binary
-            a, b = _FLOOR_AXES.get(up, (0, 1))
-            return faces, (extent[a], extent[b])
-    return size / BYTES_PER_FACE.get(suffix, 50.0), None
+    if name.endswith(".gz"):
+        return size / BYTES_PER_FACE.get(suffix, 50.0), None
+    binary = _binary_stl(path, size) if suffix == ".stl" else None
+    if binary is not None:
+        faces, extent = binary
+    else:
+        faces = size / BYTES_PER_FACE.get(suffix, 50.0)
+        extent = _text_extent(path, size, _VERTEX_PREFIX[suffix]) if suffix in _VERTEX_PREFIX else None
+    if extent is None:
+        return faces, None
+    a, b = _FLOOR_AXES.get(up, (0, 1))
+    return faces, (extent[a], extent[b])
+
+
+def _text_extent(path: Path, size: int, prefix: bytes) -> list[float] | None:
+    """x, y, z extent of the `prefix x y z` lines in windows spread over a text mesh (all of a
+    file under 1 MB; a sample of a bigger one, which may miss an extreme vertex), or None."""
+    import re
+
+    import numpy as np
+
+    line = re.compile(rb"^[ \t]*" + prefix + rb"[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.M)
+    step = max(_WINDOW_BYTES, size // _WINDOWS)
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    with open(path, "rb") as f:
+        for start in range(0, size, step):
+            f.seek(start)
+            window = f.read(_WINDOW_BYTES)
+            first = 0 if start == 0 else window.find(b"\n") + 1  # whole lines only: a cut number is another number
+            found = line.findall(window, first, window.rfind(b"\n") + 1 if len(window) == _WINDOW_BYTES else len(window))
+            try:
+                xyz = np.array(found, dtype=np.bytes_).astype(np.float64).reshape(-1, 3)
+            except ValueError:  # a word that is no number: this window tells nothing
+                continue
+            if len(xyz):
+                low, high = np.fmin(low, np.nanmin(xyz, axis=0)), np.fmax(high, np.nanmax(xyz, axis=0))
+    if not low[0] <= high[0]:
+        return None
+    return [float(h - lo) for lo, h in zip(low, high)]
 
 
 def _binary_stl(path: Path, size: int) -> tuple[float, list[float]] | None:

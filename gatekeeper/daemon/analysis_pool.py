@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from gatekeeper.daemon.analysis_memory import mem_available_mb
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
 
-__all__ = ["Limits", "plan_limits", "machine_cores", "AnalysisPool", "RESERVE_MB"]
+__all__ = ["Limits", "plan_limits", "machine_cores", "room_for", "AnalysisPool", "RESERVE_MB"]
 
 log = logging.getLogger("gatekeeper.daemon")
 
@@ -64,6 +64,14 @@ def plan_limits(jobs: int | str, workers: int | None, cores: int) -> Limits:
                      f"{most} analys{'i' if most == 1 else 'e'}s at once")
         jobs = most
     return Limits(int(jobs), workers, cores, notes)
+
+
+def room_for(estimate_mb: float, running: list[tuple[float, float]], idle_mb: float, available_mb: float) -> bool:
+    """Whether another analysis fits: its estimate less what its idle worker already holds
+    (`idle_mb`), plus what each running (estimate, resident) analysis may still grow by, within
+    `available_mb` (MemAvailable) less RESERVE_MB."""
+    still = sum(max(0.0, estimate - resident) for estimate, resident in running)
+    return max(0.0, estimate_mb - idle_mb) + still <= available_mb - RESERVE_MB
 
 
 @dataclass
@@ -131,12 +139,9 @@ class AnalysisPool:
         available = mem_available_mb()
         if not self._running or available is None:
             return True, available
-        still = 0.0
-        for slot, run in self._running.items():
-            still += max(0.0, run.estimate_mb - (self.slots[slot].rss_mb() or 0.0))
+        running = [(run.estimate_mb, self.slots[slot].rss_mb() or 0.0) for slot, run in self._running.items()]
         idle = next((w for i, w in enumerate(self.slots) if i not in self._running and w is not None), None)
-        held = (idle.rss_mb() or 0.0) if idle is not None else 0.0
-        return max(0.0, estimate_mb - held) + still <= available - RESERVE_MB, available
+        return room_for(estimate_mb, running, (idle.rss_mb() or 0.0) if idle is not None else 0.0, available), available
 
     def submit(self, request: JudgeRequest, processes: int, estimate_mb: float) -> None:
         slot = next(i for i in range(len(self.slots)) if i not in self._running)
@@ -145,6 +150,16 @@ class AnalysisPool:
         request.max_workers = processes
         self.slots[slot].submit(request)
         self._running[slot] = _Running(request.job_id, processes, estimate_mb)
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep until a running analysis has its result (or died), at most `timeout_s`."""
+        import select
+
+        busy = [self.slots[slot] for slot in self._running if self.slots[slot].fileno() >= 0]
+        try:
+            select.select(busy, [], [], timeout_s)
+        except (OSError, ValueError):  # a pipe closed meanwhile: poll() finds out
+            pass
 
     def poll(self) -> list[JudgeResult]:
         """The results that came in (a dead or timed-out worker answers "failed" for its own job only)."""

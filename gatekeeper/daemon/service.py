@@ -159,7 +159,10 @@ class Daemon:
                 if self.once and self._idle():
                     code = self._once_summary()
                     break
-                self._stopping.wait(self.config.watch.poll_s)
+                if self.pool.busy:  # wake as soon as an analysis ends: the next job starts without a tick's delay
+                    self.pool.wait(self.config.watch.poll_s)
+                else:
+                    self._stopping.wait(self.config.watch.poll_s)
         finally:
             if self._stopping.is_set():  # logged here, not in the signal handler (logging takes locks)
                 log.info("stopping: %s", self._stop_reason)
@@ -416,7 +419,7 @@ class Daemon:
             processes = self.pool.share(self.queue.count(["queued"]))
             if processes is None:
                 return
-            estimate = estimate_mb(self._request(job))
+            estimate = estimate_mb(self._request(job), processes)
             fits, available = self.pool.fits(estimate)
             if not fits:
                 if job.id not in self._memory_wait_logged:

@@ -336,6 +336,10 @@ class AnalysisWorker:
     def pid(self) -> int | None:
         return None if self._process is None else self._process.pid
 
+    def fileno(self) -> int:
+        """The pipe its result comes on (for select: a daemon sleeps until one of its analyses ends)."""
+        return -1 if self._from_child is None else self._from_child
+
     def rss_mb(self) -> float | None:
         """The worker process's resident memory now (MB; None when it is not running)."""
         from gatekeeper.daemon.analysis_memory import proc_kb_field
