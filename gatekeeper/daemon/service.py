@@ -503,7 +503,8 @@ class Daemon:
 
     def _record_verdict(self, job: JobRecord, decision: str, holds: list[dict]) -> None:
         """Journal the judgement for `jobs stats`; a failure to do so is logged, never a change of the verdict."""
-        action = {"held": "held", "failed": "failed"}.get(job.state, "released")
+        # a plate printed without its held objects counts as held: those reasons were enforced
+        action = {"held": "held", "failed": "failed"}.get(job.state, "held" if job.skip_objects else "released")
         try:
             self.queue.record_verdict(job.id, mode=self.config.policy.mode, decision=decision, action=action,
                                       holds=holds)
