@@ -127,7 +127,7 @@ class AnalysisSettings(_Strict):
     # analyses at once; "auto": one per core (cores // workers); memory decides each start (docs/daemon.md)
     jobs: int | Literal["auto"] = "auto"
     reports: list[Literal["html", "png", "json"]] = Field(default_factory=lambda: ["json", "html", "png"])
-    toolpaths: StrictBool = False  # also analyse the G-code's toolpaths when a job has a model and G-code
+    toolpaths: StrictBool = True  # a model + G-code pair: analyse both, cross-check them, the G-code decides (false: the model alone decides)
 
     @field_validator("jobs", mode="before")
     @classmethod

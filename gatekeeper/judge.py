@@ -3,9 +3,13 @@
     analysis (model or toolpaths, no verdict) -> checks (extent, G-code safety, printer match,
     mesh reference) -> rules (rules/default.toml unless others are configured) -> verdict
 
+A job with a model and its G-code is a pair: both are analysed, the model is aligned to the
+toolpaths and compared (gatekeeper.crosscheck), and the G-code's verdict decides, since it is
+what is sent; the model's own holds and the differences become warnings (docs/pairs.md).
+
 A G-code file is read and parsed once: its header gives the resolution, and the safety checks
 ride on the toolpath analysis' pass. The reasons' sentences are the checks' and the rules' own.
-May import: analysis, gcode, profile, rules, results, errors (never printer, daemon, commands).
+May import: analysis, crosscheck, gcode, profile, rules, results, errors (never printer, daemon, commands).
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ class JudgeOptions:
     rules : list of Path
         Rule files; empty: rules/default.toml. A ``<stem>.rules.toml`` beside the job tightens them.
     toolpaths : bool
-        A job with a model and its G-code: analyse the toolpaths too, and hold on their reasons.
+        A job with a model and its G-code: analyse both, cross-check them, and let the G-code's
+        verdict decide (default). False: the model alone decides and the G-code only gets its
+        safety checks (the behaviour before pairs were checked).
     """
 
     profile: Any = None
@@ -57,7 +63,7 @@ class JudgeOptions:
     scale_to_height_mm: float | None = None
     points_only: bool = False
     allow: tuple[str, ...] = ()
-    toolpaths: bool = False
+    toolpaths: bool = True
     workers: int | None = None
     progress: Callable[[int, int], None] | None = None
 
@@ -79,8 +85,9 @@ def judge_job(model: Path | str | None, gcode: Path | str | None, options: Judge
     Parameters
     ----------
     model, gcode : path or None
-        The job's model file and G-code file; at least one. With both, the model is analysed
-        (at the G-code's layer height) and the G-code checked; see `JudgeOptions.toolpaths`.
+        The job's model file and G-code file; at least one. With both (a pair), both are
+        analysed at the G-code's layer height and the G-code's outcome is returned, its report
+        holding the cross-check and the model's analysis; see `JudgeOptions.toolpaths`.
     options : JudgeOptions
 
     Returns
@@ -93,7 +100,6 @@ def judge_job(model: Path | str | None, gcode: Path | str | None, options: Judge
     GatekeeperError
         A file that cannot be read, a bad resolution, profile or rule file (one line naming it).
     """
-    from gatekeeper.analysis import analyze_file
     from gatekeeper.profile import gcode_level, resolve_resolution
 
     if model is None and gcode is None:
@@ -110,28 +116,31 @@ def judge_job(model: Path | str | None, gcode: Path | str | None, options: Judge
     if options.profile_source is not None:
         resolution = resolution.model_copy(update={"sources": {**resolution.sources, "profile": options.profile_source}})
     common = dict(homology=options.homology, persistence=options.persistence, workers=options.workers)
-    extra: list[str] = []
-    if model is not None:
-        outcome = analyze_file(model, resolution=resolution, units=options.units, up=options.up,
-                               scale_to_height_mm=options.scale_to_height_mm, points_only=options.points_only,
-                               progress=options.progress, **common)
-        if gcode is not None and options.toolpaths:
-            toolpath = _analyze_gcode(gcode, resolution, settings, options, **common)
-            outcome.checks = toolpath.checks
-            held = decide(toolpath.report, [], options, gcode)
-            extra = [f"toolpaths: {r}" for r in held.reasons] if held.decision == "hold" else []
-        elif gcode is not None:
-            outcome.checks = _check_gcode(gcode, settings, options)
+    if model is not None and gcode is not None and options.toolpaths:
+        outcome = _judge_pair(model, gcode, resolution, settings, options, common)
     else:
-        outcome = _analyze_gcode(gcode, resolution, settings, options, progress=options.progress, **common)
-    outcome = judge_outcome(outcome, options, model or gcode)
+        if model is not None:
+            outcome = _analyze_model(model, resolution, options, common)
+            if gcode is not None:
+                outcome.checks = _check_gcode(gcode, settings, options)
+        else:
+            outcome = _analyze_gcode(gcode, resolution, settings, options, progress=options.progress, **common)
+        outcome = judge_outcome(outcome, options, model or gcode)
     if gcode is not None and (model is None or options.toolpaths):
         outcome = _judge_plate(outcome, gcode, resolution, settings, options)
-    if extra:
-        verdict = outcome.report.verdict
-        verdict = verdict.model_copy(update={"decision": "hold", "reasons": verdict.reasons + extra})
-        outcome.report = outcome.report.model_copy(update={"verdict": verdict})
     return outcome
+
+
+def _judge_pair(model: Path, gcode: Path, resolution, settings, options: JudgeOptions, common: dict) -> AnalysisOutcome:
+    """Both analysed and judged; the G-code's outcome, with the model's and the cross-check, decided."""
+    from gatekeeper.crosscheck import cross_check
+
+    paired = judge_outcome(_analyze_model(model, resolution, options, common), options, model)
+    outcome = _analyze_gcode(gcode, resolution, settings, options, progress=options.progress, **common)
+    outcome.report = outcome.report.model_copy(update={"cross_check": cross_check(paired, outcome),
+                                                       "paired_model": paired.report})
+    outcome.paired = paired
+    return judge_outcome(outcome, options, model)
 
 
 def judge_outcome(outcome: AnalysisOutcome, options: JudgeOptions | None = None,
@@ -187,6 +196,9 @@ def decide(report: AnalysisReport, checks: list[RuleResult], options: JudgeOptio
     ref = report.reference
     if ref.applicable and ref.agrees is False and ref.explanation and ref.explanation not in warnings:
         warnings.append(ref.explanation)
+    mismatched = any(rule.check == "same_model" and not result.passed
+                     for rule, result in zip(rule_set.rules, verdict.rules))
+    warnings += _pair_warnings(report, mismatched)
     return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,
                    rules=list(verdict.rules) + list(checks), rule_files=list(verdict.rule_files))
 
@@ -210,6 +222,25 @@ def _judge_plate(outcome: AnalysisOutcome, gcode: Path, resolution, settings, op
     verdict = plate_verdict(outcome.report.verdict, objects, failed, labelled=len(labels.objects))
     outcome.report = outcome.report.model_copy(update={"verdict": verdict, "objects": objects})
     return outcome
+
+
+def _analyze_model(model: Path, resolution, options: JudgeOptions, common: dict) -> AnalysisOutcome:
+    from gatekeeper.analysis import analyze_file
+
+    return analyze_file(model, resolution=resolution, units=options.units, up=options.up,
+                        scale_to_height_mm=options.scale_to_height_mm, points_only=options.points_only,
+                        progress=options.progress, **common)
+
+
+def _pair_warnings(report: AnalysisReport, mismatched: bool) -> list[str]:
+    """A pair's G-code report: the model's own holds and the cross-check's differences, as warnings
+    (not the differences of a G-code that is not of this model: they would say nothing)."""
+    out = []
+    if report.paired_model is not None and report.paired_model.verdict is not None:
+        out += [f"the model alone would be held: {r}" for r in report.paired_model.verdict.reasons]
+    if report.cross_check is not None and not mismatched:
+        out += [f"model vs G-code: {s}" for s in report.cross_check.sentences]
+    return out
 
 
 def _checker(gcode: Path, settings: dict, options: JudgeOptions):

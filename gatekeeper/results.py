@@ -39,6 +39,8 @@ __all__ = [
     "EmptySpace",
     "ReferenceCheck",
     "RuleResult",
+    "PairedCopy",
+    "CrossCheckReport",
     "Verdict",
     "Timings",
     "PlateObjectResult",
@@ -192,6 +194,32 @@ class ReferenceCheck(_Model):
     explanation: str | None = None  # why they differ, in words
 
 
+class PairedCopy(_Model):
+    """One copy of the model found on the G-code's plate, and how well its footprint matches.
+
+    The model (placed on the bed, min corner at the origin) lands on the copy by: scale about
+    its bounding-box centre, a quarter turn about z, then its centre moved to (x_mm, y_mm).
+    """
+
+    x_mm: float  # where the model's bounding-box centre lands on the bed
+    y_mm: float
+    turn_deg: Literal[0, 90, 180, 270] = 0  # counter-clockwise about z
+    scale: float = 1.0  # uniform (the G-code's height / the model's)
+    iou: list[float] = Field(default_factory=list)  # per G-code layer: footprint intersection over union
+
+
+class CrossCheckReport(_Model):
+    """The model of a pair against its G-code (gatekeeper.crosscheck; docs/pairs.md)."""
+
+    model_path: str
+    copies: list[PairedCopy] = Field(default_factory=list)  # empty: nothing could be aligned
+    extra_parts_mm: list[list[float]] = Field(default_factory=list)  # [x, y] of G-code parts no copy explains
+    layers_compared: int = 0
+    agrees: bool | None = None  # None: not compared (why in `status`)
+    status: str = "compared"
+    sentences: list[str] = Field(default_factory=list)  # each disagreement, in words a user can act on
+
+
 class RuleResult(_Model):
     name: str
     severity: Literal["hold", "warn"]
@@ -251,6 +279,8 @@ class AnalysisReport(_Model):
     verdict: Verdict | None = None  # None until gatekeeper.judge decides
     timings_s: Timings
     objects: list[PlateObjectResult] = Field(default_factory=list)  # a plate's labelled objects, each judged alone
+    cross_check: CrossCheckReport | None = None  # a pair's G-code report: its model against it
+    paired_model: "AnalysisReport | None" = None  # a pair's G-code report: the model's own analysis and verdict
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
@@ -264,6 +294,9 @@ class AnalysisReport(_Model):
         from gatekeeper.record_table import write_json
 
         write_json(self, out, indent=indent, by_alias=True)
+
+
+AnalysisReport.model_rebuild()
 
 
 @dataclass
@@ -285,6 +318,8 @@ class AnalysisOutcome:
     unfit : list of str
         Why the analysis stopped before making any grid (too small, too large, flat): the judge
         holds the job with these sentences.
+    paired : AnalysisOutcome or None
+        A pair's G-code outcome: the model's own outcome (its report is ``report.paired_model``).
     """
 
     report: AnalysisReport
@@ -293,3 +328,4 @@ class AnalysisOutcome:
     source: Any
     checks: list[RuleResult] = field(default_factory=list)
     unfit: list[str] = field(default_factory=list)
+    paired: "AnalysisOutcome | None" = None

@@ -73,6 +73,9 @@ def expectation(rule: "Rule") -> str:
         return "a closed manifold mesh"
     if check == "build_volume":
         return "fits the build volume" + (f" with {rule.margin_mm:g} mm to spare" if rule.margin_mm else "")
+    if check == "same_model":
+        return (f"the G-code's footprint overlaps the aligned model's (intersection over union >= {rule.min_iou:g}) "
+                f"on at least {rule.min_share:.0%} of its layers")
     if check == "min_hole_size":
         area = rule.min_area_mm2
         return f"every hole at least {area:.3g} mm^2 (a {2 * math.sqrt(area / math.pi):.3g} mm circle)"
@@ -288,6 +291,32 @@ def _min_hole_size(layers: _Layers, rule: "Rule") -> Measure:
                    f"{rule.min_area_mm2:.3g} mm^2.")
 
 
+def _overlapping(copy, rule: "Rule") -> tuple[int, int]:
+    """(layers whose footprint IoU reaches rule.min_iou, layers compared) of one copy."""
+    return sum(v >= rule.min_iou for v in copy.iou), len(copy.iou)
+
+
+def _same_model(report: AnalysisReport, rule: "Rule") -> Measure:
+    cross = report.cross_check
+    if cross is None:
+        return Measure(None, True, "The job has no model beside its G-code: nothing to compare.")
+    if not cross.copies:
+        return Measure(None, None, f"The model and the G-code could not be compared: {cross.status}.")
+    worst = min(cross.copies, key=lambda c: _overlapping(c, rule)[0] / max(1, _overlapping(c, rule)[1]))
+    hits, total = _overlapping(worst, rule)
+    share = hits / total if total else 0.0
+    placed = (f"turned {worst.turn_deg} degrees, " if worst.turn_deg else "") + \
+        (f"scaled x{worst.scale:.3g}, " if abs(worst.scale - 1) > 1e-6 else "")
+    where = f"{placed}centred at x {worst.x_mm:.1f}, y {worst.y_mm:.1f}"
+    copies = f"{len(cross.copies)} copies" if len(cross.copies) > 1 else "the copy"
+    if share >= rule.min_share:
+        return Measure(round(share, 3), True, f"The G-code is of this model: {copies} ({where} for the worst) "
+                       f"overlap the model on {hits} of {total} layers.")
+    return Measure(round(share, 3), False, f"not this model: the G-code's footprint overlaps the model ({where}) "
+                   f"on {hits} of {total} layers (intersection over union >= {rule.min_iou:g}; at least "
+                   f"{rule.min_share:.0%} needed): the G-code is of another model, or of this one changed")
+
+
 # check name (as in a rule file) -> what it measures; the keys are rules.CHECKS' keys
 MEASURES: dict[str, Callable[[AnalysisReport, "Rule"], Measure]] = {
     "watertight": _watertight,
@@ -300,6 +329,7 @@ MEASURES: dict[str, Callable[[AnalysisReport, "Rule"], Measure]] = {
     "manifold": _manifold,
     "build_volume": _build_volume,
     "min_hole_size": _min_hole_size,
+    "same_model": _same_model,
 }
 
 

@@ -179,6 +179,14 @@ class MinHoleSpec(_Spec, _Unmeasurable, _Viewed, _ZRanged):
         return self
 
 
+class SameModelSpec(_Spec, _Unmeasurable):
+    """A pair's G-code is of its model: enough layers' footprints overlap the aligned model's."""
+
+    check: Literal["same_model"]
+    min_iou: float = Field(0.5, gt=0, le=1)  # a layer overlaps when its intersection over union reaches this
+    min_share: float = Field(0.5, gt=0, le=1)  # ... and this share of the G-code's layers must overlap
+
+
 CHECKS: dict[str, type[_Spec]] = {
     "watertight": WatertightSpec,
     "bodies": BodiesSpec,
@@ -190,6 +198,7 @@ CHECKS: dict[str, type[_Spec]] = {
     "manifold": ManifoldSpec,
     "build_volume": BuildVolumeSpec,
     "min_hole_size": MinHoleSpec,
+    "same_model": SameModelSpec,
 }
 
 
@@ -250,6 +259,8 @@ class Rule:
     hi: int | None = None
     min_area_mm2: float | None = None
     margin_mm: float | None = None
+    min_iou: float | None = None
+    min_share: float | None = None
     origins: tuple[str, ...] = ()
 
     @property
@@ -304,6 +315,8 @@ def _to_rule(spec: _Spec, origin: str) -> Rule:
         hi=hi,
         min_area_mm2=area,
         margin_mm=getattr(spec, "margin_mm", None),
+        min_iou=getattr(spec, "min_iou", None),
+        min_share=getattr(spec, "min_share", None),
         origins=(origin,),
     )
 
@@ -405,6 +418,10 @@ def _max_sev(a: str, b: str) -> str:
     return a if _RANK[a] >= _RANK[b] else b
 
 
+def _larger(a: float | None, b: float | None) -> float | None:
+    return max((v for v in (a, b) if v is not None), default=None)
+
+
 def _combine(base: Rule, extra: Rule) -> Rule:
     lo = max((v for v in (base.lo, extra.lo) if v is not None), default=None)
     hi = min((v for v in (base.hi, extra.hi) if v is not None), default=None)
@@ -417,8 +434,10 @@ def _combine(base: Rule, extra: Rule) -> Rule:
         undetermined=_max_sev(base.undetermined, extra.undetermined),
         lo=lo,
         hi=hi,
-        min_area_mm2=max((v for v in (base.min_area_mm2, extra.min_area_mm2) if v is not None), default=None),
-        margin_mm=max((v for v in (base.margin_mm, extra.margin_mm) if v is not None), default=None),
+        min_area_mm2=_larger(base.min_area_mm2, extra.min_area_mm2),
+        margin_mm=_larger(base.margin_mm, extra.margin_mm),
+        min_iou=_larger(base.min_iou, extra.min_iou),
+        min_share=_larger(base.min_share, extra.min_share),
         origins=base.origins + extra.origins,
     )
 
@@ -439,6 +458,9 @@ def _looser(base: Rule, extra: Rule) -> list[str]:
         found.append(f"holes of at least {extra.min_area_mm2:.3g} mm^2 instead of {base.min_area_mm2:.3g} mm^2")
     if base.margin_mm is not None and (extra.margin_mm or 0) < base.margin_mm:
         found.append(f"a margin of {extra.margin_mm:g} mm instead of {base.margin_mm:g} mm")
+    for key in ("min_iou", "min_share"):
+        if getattr(base, key) is not None and (getattr(extra, key) or 0) < getattr(base, key):
+            found.append(f"{key} = {getattr(extra, key):g} instead of {getattr(base, key):g}")
     return found
 
 

@@ -74,7 +74,10 @@ def test_leaky_model_is_held_and_the_printer_gets_only_the_notice(tmp_path):
     jobs = run_once(make_config(root, port))
     job = _by_name(jobs)["leaky box"]
     assert job.state == "held" and job.decision == "hold" and job.folder.startswith("held/")
-    assert any("watertight" in r or "leak" in r or "open" in r for r in job.reasons), job.reasons
+    # a pair: the G-code decides, and the bracket's G-code is not of the box; the box's own leak is said too
+    assert any(r.startswith("same model: not this model") for r in job.reasons), job.reasons
+    assert any(w.startswith("the model alone would be held: watertight: air inside reaches the outside")
+               for w in job.warnings), job.warnings
     assert job_lines(printer.executed) == []
     assert [c for c in printer.executed if c.startswith("M117")] == ["M117 Held: leaky box"]
     assert printer.lcd_messages == ["Held: leaky box"]

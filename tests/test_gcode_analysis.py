@@ -11,7 +11,8 @@ import pytest
 
 from gatekeeper.gcode import synth
 from gatekeeper.errors import ResolutionError
-from gatekeeper.gcode.analysis import analyze_gcode, compare_with_model
+from gatekeeper.crosscheck.summaries import compare_with_model
+from gatekeeper.gcode.analysis import analyze_gcode
 from gatekeeper.gcode.parse import read_settings
 from gatekeeper.gcode.settings import GcodeSettings
 from gatekeeper.gcode.source import ToolpathSource, even_odd_mask
@@ -39,16 +40,9 @@ def base():
     return resolve_resolution()
 
 
-def judged(path, *, model_report=None, profile=None):
-    """A G-code job through the judge: the header's resolution, the checks and the default rules."""
-    options = JudgeOptions(profile=profile)
-    if model_report is None:
-        return judge_job(None, path, options)
-    settings = read_settings(path)
-    res = resolve_resolution(profile=profile, gcode=gcode_level(settings))
-    out = analyze_gcode(path, resolution=res, settings=settings, model_report=model_report)
-    out.report = out.report.model_copy(update={"verdict": decide(out.report, [], options, Path(path))})
-    return out
+def judged(path, *, model=None, profile=None):
+    """A G-code job (with `model`: a pair) through the judge: the header's resolution, the checks, the default rules."""
+    return judge_job(model, path, JudgeOptions(profile=profile))
 
 
 @pytest.fixture(scope="module")
@@ -247,8 +241,9 @@ def test_cross_check_with_the_model(sliced, base, tmp_path):
     diff = compare_with_model(model, other)
     assert not diff.agrees
     assert diff.sentences == [f"layers 1-{model.layers - 2}: the model has one hole, the toolpaths none"]
-    with_model = judged(gcode, model_report=model).report
-    assert with_model.reference.agrees is True and with_model.reference.engine == "model vs toolpaths"
+    pair = judged(gcode, model=stl).report  # the pair: aligned on the bed, compared copy by copy
+    assert pair.verdict.decision == "release" and pair.cross_check.agrees is True, pair.cross_check.sentences
+    assert len(pair.cross_check.copies) == 1 and min(pair.cross_check.copies[0].iou) > 0.8
     # the box: one body, no holes, sealed, in both
     box_tool = judged(sliced["box"][1]).report
     box_model = analyze_file(sliced["box"][0], resolution=box_tool.resolution).report
@@ -258,10 +253,11 @@ def test_cross_check_with_the_model(sliced, base, tmp_path):
     # a gap left in the toolpaths shows up against the model
     broken = tmp_path / "open.gcode"
     _remove_wall(sliced["box"][1], broken, layer=30)
-    open_rep = judged(broken, model_report=box_model).report
-    assert open_rep.reference.agrees is False
-    assert "the model is watertight but the toolpaths leak" in open_rep.reference.explanation
-    assert open_rep.reference.explanation in open_rep.verdict.warnings
+    open_rep = judged(broken, model=sliced["box"][0]).report
+    assert open_rep.verdict.decision == "hold" and open_rep.cross_check.agrees is False  # the G-code decides
+    sentence = next(s for s in open_rep.cross_check.sentences if s.startswith("the model is watertight"))
+    assert 29 <= int(re.search(r"leaks at layer (\d+)", sentence).group(1)) <= 31, sentence
+    assert f"model vs G-code: {sentence}" in open_rep.verdict.warnings
 
 
 @pytest.mark.corpus
@@ -423,6 +419,10 @@ def test_cross_check_names_a_layer_the_slicer_split(tmp_path, base):
     cross = compare_with_model(model, tool)
     assert not cross.agrees
     assert "layer 9: the model has one component, the toolpaths two — a gap the slicer left" in cross.sentences
+    # as a pair (the model moved onto the G-code's place on the bed), the gap is named with its width
+    pair = judged(gcode, model=stl).report.cross_check
+    gap = [float(m.group(1)) for s in pair.sentences if (m := re.match(r"the G-code leaves a ([\d.]+) mm gap at layer 9 ", s))]
+    assert gap and abs(gap[0] - (1.5 - 0.45)) <= 0.45, pair.sentences  # within one 0.45 mm cell of the slot
 
 
 def analyze_file_for(stl, tool_report):

@@ -53,7 +53,7 @@ def _report(*, watertight=True, leaks=(), islands=(), bodies=1, size=(20.0, 20.0
 def test_sealed_part_without_islands_is_released_with_nothing_to_say():
     verdict = default_verdict(_report())
     assert verdict.decision == "release" and verdict.reasons == [] and verdict.warnings == []
-    assert [r.name for r in verdict.rules] == ["watertight", "no islands", "no sealed cavities"]
+    assert [r.name for r in verdict.rules] == ["watertight", "no islands", "no sealed cavities", "same model"]
     assert all(r.passed for r in verdict.rules) and verdict.rule_files[0].endswith("default.toml")
 
 

@@ -149,10 +149,10 @@ def test_globs_select_configured_files(tmp_path):
     default = ROOT / "rules" / "default.toml"
     for_hub = rules_for_model(tmp_path / "HUB_v2.stl", [default, hub_rules])
     # "sealed" has the scope of the default's "watertight": they merge into one rule
-    assert {r.name for r in for_hub.rules} == {"watertight", "no islands", "no sealed cavities", "bore"}
+    assert {r.name for r in for_hub.rules} == {"watertight", "no islands", "no sealed cavities", "same model", "bore"}
     assert len([r for r in for_hub.rules if r.check == "watertight"][0].origins) == 2
     for_other = rules_for_model(tmp_path / "bracket.stl", [default, hub_rules])
-    assert {r.name for r in for_other.rules} == {"watertight", "no islands", "no sealed cavities"}
+    assert {r.name for r in for_other.rules} == {"watertight", "no islands", "no sealed cavities", "same model"}
     assert for_other.files == [str(default)]
 
 
@@ -161,7 +161,7 @@ def test_job_rules_tighten(tmp_path):
     model = tmp_path / "part.stl"
     beside_rules_path(model).write_text('[[rule]]\nname="one body"\ncheck="bodies"\nexactly=1\n')
     rs = rules_for_model(model, [default])
-    assert {r.name for r in rs.rules} == {"watertight", "no islands", "no sealed cavities", "one body"}
+    assert {r.name for r in rs.rules} == {"watertight", "no islands", "no sealed cavities", "same model", "one body"}
     assert evaluate(make_report(bodies=2), rs).decision == "hold"
     assert rs.files[-1] == str(tmp_path / "part.rules.toml")
 

@@ -56,7 +56,7 @@ class JudgeRequest:
     scale_to_height_mm: float | None = None
     reports: list[str] = field(default_factory=lambda: ["json", "html", "png"])
     gcode_allow: list[str] = field(default_factory=list)
-    toolpaths: bool = False
+    toolpaths: bool = True  # a model + G-code pair: both analysed, the G-code decides (config [analysis] toolpaths)
     display_names: dict = field(default_factory=dict)  # path in the job folder -> the name as dropped
     workers: int | None = None  # processes for the analysis (None: by the model's size and the cores)
     sha256: dict = field(default_factory=dict)  # path -> the SHA-256 recorded at claim: only those bytes are judged

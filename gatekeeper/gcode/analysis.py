@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -40,7 +39,7 @@ from gatekeeper.results import (
     Timings,
 )
 
-__all__ = ["analyze_gcode", "compare_with_model", "CrossCheck", "SUPPORT_REACH_LAYERS"]
+__all__ = ["analyze_gcode", "SUPPORT_REACH_LAYERS"]
 
 SUPPORT_REACH_LAYERS = 3  # support this many layers below an island (the contact gap) still holds it up
 SPECK_CELLS = 8  # an island of at most this many cells (1.6 mm² at 0.45 mm) is a speck, not a part
@@ -56,7 +55,6 @@ def analyze_gcode(
     progress: Callable[[int, int], None] | None = None,
     settings: "GcodeSettings | None" = None,
     checker=None,
-    model_report: AnalysisReport | None = None,
     workers: int | None = None,
 ) -> AnalysisOutcome:
     """Analyse the toolpaths of a G-code job (.gcode/.gco/.g/.bgcode); the judge decides the verdict.
@@ -74,9 +72,6 @@ def analyze_gcode(
         `gatekeeper.gcode.parse.read_settings(path)`, when the caller has read it already.
     checker : GcodeChecker or None
         Safety checks fed by the same parse pass; their RuleResults land in `outcome.checks`.
-    model_report : AnalysisReport or None
-        The analysis of the job's model, when it has one: the report's `reference` then
-        holds the model/toolpath cross-check (see `compare_with_model`).
 
     Returns
     -------
@@ -154,13 +149,6 @@ def analyze_gcode(
         reference=reference,
         timings_s=Timings(load=t_load, analysis=t_analysis, total=time.perf_counter() - t_start),
     )
-    if model_report is not None:
-        cross = compare_with_model(model_report, report)
-        report = report.model_copy(update={"reference": ReferenceCheck(
-            engine="model vs toolpaths", applicable=True, manifold=model_report.reference.manifold,
-            status="compared", genus=model_report.reference.genus,
-            volume_mm3=model_report.reference.volume_mm3, agrees=cross.agrees,
-            explanation="; ".join(cross.sentences) if cross.sentences else None)})
     return AnalysisOutcome(report=report, topology=topology, model=model, source=source, checks=check_results)
 
 
@@ -266,105 +254,3 @@ def _notes(settings, source, parser) -> list[str]:
         notes.append(f"{st.open_outer_loops} outer perimeter path(s) did not return to their start (closed by a chord)")
     notes.append(f"{st.print_layers:,} printed layers in {source.n_layers:,} levels (first layer at z {st.z_first_mm:.3f} mm)")
     return notes
-
-
-# ---------------------------------------------------------------------------------------------
-# Model vs toolpaths
-
-
-@dataclass
-class CrossCheck:
-    """Where a model's analysis and its G-code's analysis agree (within the resolution)."""
-
-    agrees: bool
-    sentences: list[str] = field(default_factory=list)
-    layers_compared: int = 0
-
-
-def _per_layer(view: GraphSummary) -> list[tuple[float, int, int]]:
-    return [(li.z_mm, len(li.components), sum(c.holes for c in li.components)) for li in view.layers]
-
-
-def _count_words(n: int) -> str:
-    words = ["no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine"]
-    return words[n] if 0 <= n < len(words) else str(n)
-
-
-def compare_with_model(model_report: AnalysisReport, toolpath_report: AnalysisReport | None) -> CrossCheck:
-    """Do the model and its toolpaths have the same bodies, holes per component and watertightness?
-
-    Parameters
-    ----------
-    model_report : AnalysisReport
-        The model's analysis (gatekeeper.analysis.analyze_file on the STL/3MF...).
-    toolpath_report : AnalysisReport
-        The G-code's analysis. Both should use the same layer height (the G-code's).
-
-    Returns
-    -------
-    CrossCheck
-        `agrees` is False when the bodies, the watertightness, or the components / holes of a
-        layer differ, within the resolution: the first and last layer of the shorter stack
-        are not compared, and a toolpath layer that matches the model's layer above or below
-        is a face on a layer boundary that the two stacks put on either side, not a
-        difference. Each disagreement is a
-        sentence, e.g. "layer 12: the model has one component, the toolpaths two — a gap the
-        slicer left".
-
-    Notes
-    -----
-    Layers are matched by z (nearest layer bottom within half a layer); the solid view (what
-    a slicer fills) is compared. O(layers + components).
-    """
-    if toolpath_report is None:
-        return CrossCheck(agrees=True)
-    mv = model_report.solid or model_report.filled
-    tv = toolpath_report.solid or toolpath_report.filled
-    sentences: list[str] = []
-    if mv.bodies != tv.bodies:
-        sentences.append(f"the model has {_count_words(mv.bodies)} bod{'y' if mv.bodies == 1 else 'ies'}, "
-                         f"the toolpaths {_count_words(tv.bodies)}")
-    mw, tw = model_report.empty.watertight, toolpath_report.empty.watertight
-    if mw is not None and tw is not None and mw != tw:
-        sentences.append("the model is watertight but the toolpaths leak" if mw else
-                         "the model leaks but the toolpaths are sealed (a gap narrower than a line closes in print)")
-    ml, tl = _per_layer(mv), _per_layer(tv)
-    dz = toolpath_report.resolution.layer_height_mm
-    compared = 0
-    per_layer: list[tuple[int, str]] = []  # (toolpath layer, what differs there)
-    if ml and tl:
-        mz = np.array([z for z, _, _ in ml])
-        n = min(len(ml), len(tl))
-        for j in range(1, n - 1):
-            z, t_comp, t_holes = tl[j]
-            i = int(np.argmin(np.abs(mz - z)))
-            if abs(mz[i] - z) > dz / 2 + 1e-6 or i in (0, len(ml) - 1):
-                continue
-            compared += 1
-            _, m_comp, m_holes = ml[i]
-            if (m_comp, m_holes) != (t_comp, t_holes) and any(
-                    0 <= i + d < len(ml) and ml[i + d][1:] == (t_comp, t_holes) for d in (-1, 1)):
-                # the toolpaths look like the model one layer up or down: a face of the part lies
-                # on this layer boundary, and the two stacks put it on either side (within dz)
-                continue
-            if m_comp != t_comp:
-                why = "a gap the slicer left" if t_comp > m_comp else "toolpaths that join what the model keeps apart"
-                per_layer.append((j, f"the model has {_count_words(m_comp)} component{'s' if m_comp != 1 else ''}, "
-                                     f"the toolpaths {_count_words(t_comp) if t_comp else 'none'} — {why}"))
-            elif m_holes != t_holes:
-                per_layer.append((j, f"the model has {_count_words(m_holes)} hole{'s' if m_holes != 1 else ''}, "
-                                     f"the toolpaths {_count_words(t_holes) if t_holes else 'none'}"))
-    # consecutive layers that differ the same way make one sentence ("layers 3-17: ...")
-    runs: list[list] = []
-    for j, text in per_layer:
-        if runs and runs[-1][2] == text and runs[-1][1] == j - 1:
-            runs[-1][1] = j
-        else:
-            runs.append([j, j, text])
-    for first, last, text in runs:
-        sentences.append(f"layer {first}: {text}" if first == last else f"layers {first}-{last}: {text}")
-    limit = 5
-    if len(sentences) > limit:
-        extra = len(sentences) - limit
-        sentences = sentences[:limit] + [f"and {extra} more difference{'s' if extra != 1 else ''}"]
-    return CrossCheck(agrees=not sentences, sentences=sentences, layers_compared=compared)

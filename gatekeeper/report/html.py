@@ -31,6 +31,7 @@ from gatekeeper.report.plate import objects_html
 from gatekeeper.report.layout import graph_columns
 from gatekeeper.report.points import quantise, sample_points, tag_points
 from gatekeeper.report.slices import choose_layers, encode_view, worst_layer
+from gatekeeper.report.pair_section import pair_section
 
 __all__ = ["write_html", "report_data", "render_html", "MAX_SLICES", "MAX_SLICE_SIDE", "MAX_POINTS"]
 
@@ -299,6 +300,7 @@ def render_html(outcome, **limits) -> str:
 {views}
 {_verdict_section(report)}
 {objects_html(report)}
+{pair_section(report)}
 {_analysis_section(report)}
 {_resolution_section(report)}
 {_model_section(report)}
