@@ -196,8 +196,7 @@ def decide(report: AnalysisReport, checks: list[RuleResult], options: JudgeOptio
     ref = report.reference
     if ref.applicable and ref.agrees is False and ref.explanation and ref.explanation not in warnings:
         warnings.append(ref.explanation)
-    mismatched = any(rule.check == "same_model" and not result.passed
-                     for rule, result in zip(rule_set.rules, verdict.rules))
+    mismatched = any(result.check == "same_model" and not result.passed for result in verdict.rules)
     warnings += _pair_warnings(report, mismatched)
     return Verdict(decision="hold" if reasons else "release", reasons=reasons, warnings=warnings,
                    rules=list(verdict.rules) + list(checks), rule_files=list(verdict.rule_files))

@@ -1,10 +1,10 @@
 """Where the model lies on the G-code's plate: scale, quarter turn and position of each copy.
 
 Slicers move the model (PrusaSlicer centres it on the bed, Cura places it relative to the bed
-centre), may turn it about z, scale it, and print several copies. The scale comes from the
-heights; the copies are the connected parts of the G-code's projection whose extent is the
-model's (turned or not); each copy's turn and position are the ones whose footprints overlap
-most on a few sampled layers. Derivation and limits: docs/pairs.md. May import: numpy, scipy.
+centre), may turn it about z, scale it, and print several copies. The copies are the
+connected parts of the G-code's projection whose extent is the model's (turned or not), at the
+scale of the two heights or unscaled; each copy's turn and position are the ones whose
+footprints overlap most on a few sampled layers. Derivation and limits: docs/pairs.md. May import: numpy, scipy.
 """
 
 from __future__ import annotations
@@ -24,12 +24,11 @@ SIZE_TOL = (1.5, 0.08)  # a part has the model's extent within max(1.5 mm, 8 %) 
 
 @dataclass
 class Alignment:
-    """The copies found, the G-code parts no copy explains, and how the scale was chosen."""
+    """The copies found (with their grid windows) and the G-code parts no copy explains."""
 
     copies: list[Placement]
     windows: list[Window]
     extra_parts: list[tuple[float, float, float, float]]  # (x0, y0, x1, y1) mm
-    scale: float
 
 
 def _height_scale(model_h: float, gcode_h: float, dz: float) -> float:
@@ -67,6 +66,12 @@ def _fits(box, w: float, h: float) -> bool:
     bw, bh = box[2] - box[0], box[3] - box[1]
     tol = max(SIZE_TOL[0], SIZE_TOL[1] * max(w, h))
     return abs(bw - w) <= tol and abs(bh - h) <= tol
+
+
+def _turns(model: ModelFootprint, box, scale: float) -> list[int]:
+    """The quarter turns under which the scaled model has the extent of `box`."""
+    w, h = (model.hi[0] - model.lo[0]) * scale, (model.hi[1] - model.lo[1]) * scale
+    return [t for t in range(4) if _fits(box, *((w, h) if t % 2 == 0 else (h, w)))]
 
 
 def _sampled(n_layers: int) -> list[int]:
@@ -114,21 +119,24 @@ def align(model: ModelFootprint, gcode: GcodeFootprint, gcode_height_mm: float) 
         far apart the two are. `extra_parts`: the other parts' boxes.
     """
     grid = gcode.grid
-    scale = _height_scale(model.hi[2] - model.lo[2], gcode_height_mm, grid.layer_height_mm)
-    w, h = (model.hi[0] - model.lo[0]) * scale, (model.hi[1] - model.lo[1]) * scale
+    height = _height_scale(model.hi[2] - model.lo[2], gcode_height_mm, grid.layer_height_mm)
     parts = _projection_parts(gcode, list(range(grid.n_layers)) if grid.n_layers <= 4 * SAMPLE_LAYERS
                               else _sampled(grid.n_layers) + _sampled(grid.n_layers - 1))
     copies, windows, extra = [], [], []
     for box in parts:
-        turns = [t for t, (a, b) in ((0, (w, h)), (1, (h, w)), (2, (w, h)), (3, (h, w))) if _fits(box, a, b)]
-        if turns:
-            place, window = _best(model, gcode, box, turns, scale)
-            copies.append(place)
-            windows.append(window)
+        # a scale is taken only when the part's extent agrees with it too (heights alone would
+        # stretch any model onto any G-code)
+        for scale in dict.fromkeys((height, 1.0)):
+            turns = _turns(model, box, scale)
+            if turns:
+                place, window = _best(model, gcode, box, turns, scale)
+                copies.append(place)
+                windows.append(window)
+                break
         else:
             extra.append(box)
-    if not copies and parts:
+    if not copies and parts:  # no part has the model's extent: compare with all of them, unscaled
         box = (min(b[0] for b in parts), min(b[1] for b in parts), max(b[2] for b in parts), max(b[3] for b in parts))
-        place, window = _best(model, gcode, box, [0, 1, 2, 3], scale)
+        place, window = _best(model, gcode, box, [0, 1, 2, 3], 1.0)
         copies, windows, extra = [place], [window], []
-    return Alignment(copies, windows, extra, scale)
+    return Alignment(copies, windows, extra)
