@@ -71,13 +71,12 @@ def test_leaky_model_is_held_and_the_printer_gets_only_the_notice(tmp_path):
     root = tmp_path / "queue"
     drop(root, "leaky box.stl", _stl(leaky_box()))
     drop(root, "leaky box.gcode", "\n".join(bracket_gcode()) + "\n")  # G-code that would print: never sent
-    jobs = run_once(make_config(root, port))
+    # the model alone decides (`toolpaths = false`, as before pairs were checked): tests/slicers/test_pairs.py
+    # has the pairs the G-code decides
+    jobs = run_once(make_config(root, port, analysis={"toolpaths": False}))
     job = _by_name(jobs)["leaky box"]
     assert job.state == "held" and job.decision == "hold" and job.folder.startswith("held/")
-    # a pair: the G-code decides, and the bracket's G-code is not of the box; the box's own leak is said too
-    assert any(r.startswith("same model: not this model") for r in job.reasons), job.reasons
-    assert any(w.startswith("the model alone would be held: watertight: air inside reaches the outside")
-               for w in job.warnings), job.warnings
+    assert any("watertight" in r or "leak" in r or "open" in r for r in job.reasons), job.reasons
     assert job_lines(printer.executed) == []
     assert [c for c in printer.executed if c.startswith("M117")] == ["M117 Held: leaky box"]
     assert printer.lcd_messages == ["Held: leaky box"]
@@ -191,7 +190,7 @@ def test_person_overrides_are_journaled_and_a_release_needs_a_reason(tmp_path, c
     root = tmp_path / "queue"
     drop(root, "held.stl", _stl(leaky_box()))
     drop(root, "held.gcode", "\n".join(bracket_gcode()) + "\n")
-    config = make_config(root, port)
+    config = make_config(root, port, analysis={"toolpaths": False})  # the leaky model decides
     job = run_once(config)[0]
     assert job.state == "held"
     assert main(["jobs", "release", str(job.id), "--queue", str(root)]) == 2
@@ -554,7 +553,7 @@ def test_queue_commands_pause_start_and_status(tmp_path, capsys):
 def test_a_running_daemon_picks_up_a_release_made_through_the_journal(tmp_path):
     printer, port = new_sim()
     root = tmp_path / "queue"
-    with DaemonThread(make_config(root, port)) as running:
+    with DaemonThread(make_config(root, port, analysis={"toolpaths": False})) as running:  # the model decides
         drop(root, "open top.stl", _stl(leaky_box()))
         commands = gcode_commands(drop(root, "open top.gcode", "\n".join(bracket_gcode()) + "\n"))
         job = wait_for(lambda: next((j for j in queue_jobs(root) if j.state == "held"), None), what="the hold")

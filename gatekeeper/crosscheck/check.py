@@ -10,6 +10,8 @@ models, topology, crosscheck (never judge, rules, profile).
 
 from __future__ import annotations
 
+import numpy as np
+
 from gatekeeper.crosscheck.align import align
 from gatekeeper.crosscheck.compare import Event, layer_counts, layer_events
 from gatekeeper.crosscheck.footprint import GcodeFootprint, ModelFootprint, Placement, Window, iou
@@ -74,9 +76,15 @@ def _compare_copy(footprint: ModelFootprint, printed: GcodeFootprint, place: Pla
     """(IoU per layer with material, the layers' differences) of one copy."""
     grid = printed.grid
     values, counts = [], []
-    for k in range(grid.n_layers):
+    n, dz = grid.n_layers, grid.layer_height_mm
+    # a model taller than the print (by more than half a layer) has layers the G-code never
+    # reaches: they count, as misses
+    printed_top = grid.layer_bottom(n)
+    above = int(np.floor(((footprint.hi[2] - footprint.lo[2]) * place.scale - printed_top) / dz - 0.5))
+    z_of = lambda k: grid.layer_centre(k) if k < n else printed_top + (k - n + 0.5) * dz  # noqa: E731
+    for k in range(n + max(0, above)):
         g = printed.mask(k, window)
-        m = footprint.mask(place, grid, grid.layer_centre(k), window)
+        m = footprint.mask(place, grid, z_of(k), window)
         v = iou(g, m)
         if v is not None:
             values.append(round(v, 3))
@@ -84,13 +92,13 @@ def _compare_copy(footprint: ModelFootprint, printed: GcodeFootprint, place: Pla
     events = []
     x_of = lambda col: grid.x0 + (window.col0 + col + 0.5) * grid.xy_mm  # noqa: E731
     y_of = lambda row: grid.y0 + (window.row0 + row + 0.5) * grid.xy_mm  # noqa: E731
-    for k in range(1, grid.n_layers - 1):
+    for k in range(1, len(counts) - 1):
         # a face of the part on a layer boundary lands on either side of it in the two stacks:
         # a layer that matches the model one layer up or down is not a difference
         if counts[k][1] in (counts[k - 1][0], counts[k][0], counts[k + 1][0]):
             continue
         g = printed.mask(k, window)
-        m = footprint.mask(place, grid, grid.layer_centre(k), window)
+        m = footprint.mask(place, grid, z_of(k), window)
         events += layer_events(m, g, k, x_of, y_of, grid.xy_mm)
     return values, events
 

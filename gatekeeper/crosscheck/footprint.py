@@ -79,7 +79,7 @@ class GcodeFootprint:
 
         grid = self.grid
         out = np.zeros((window.h, window.w), dtype=bool)
-        if not out.size:
+        if not out.size or not 0 <= k < grid.n_layers:  # above the print's top layer: nothing printed
             return out
         if not getattr(self.source, "has_inside", False):
             if k not in self._views:
