@@ -184,3 +184,14 @@ def test_a_plate_labelled_with_m486_is_read_and_skipped_by_its_own_numbers(leaky
     with PrinterLink.open(url, timeout_s=5.0, quiet_s=0.2) as link:
         release_stream(link, path, extra=plan)
     assert _laid_in(printer, extent) == 0 and printer.objects.names == {0: "bracket.stl", 1: "box.stl"}
+
+
+def test_a_cura_plate_gets_its_m486_labels_in_the_stream_and_the_box_is_not_laid(cura_plate, tmp_path):
+    """Cura writes no M486: the stream adds them at its ;MESH: labels, and the firmware skips the box."""
+    path, extent = plate_slicing.leaky(cura_plate, tmp_path / "leaky-cura.gcode")
+    labels = read_labels(path)
+    printer, url = new_sim(clock_speed=1e6)
+    with PrinterLink.open(url, timeout_s=5.0, quiet_s=0.2) as link:
+        release_stream(link, path, extra=m486_plan(labels, [find_objects(labels, ["box.stl"])[0].index]))
+    bracket = plate_slicing.object_extent(path.read_text(), labels, find_objects(labels, ["bracket.stl"])[0].index)
+    assert _laid_in(printer, extent) == 0 and _laid_in(printer, bracket) > 100
