@@ -11,7 +11,8 @@ blob does not. Higher up nothing is dropped: a lone piece in mid-print is a defe
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+
+from gatekeeper.topology.labelling import label
 
 __all__ = ["BED_LAYERS", "apart_on_the_bed"]
 
@@ -68,7 +69,7 @@ def apart_on_the_bed(rows: np.ndarray, layer: np.ndarray, tops: np.ndarray, cell
         img[c[:, 1], c[:, 2]] = True
         images.append(img)
     for k in range(low):
-        labels, n = ndimage.label(images[k], structure=np.ones((3, 3), bool))
+        labels, n = label(images[k], 8)
         if n == 0:
             continue
         touched = np.zeros(n + 1, bool)

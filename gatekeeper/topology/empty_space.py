@@ -22,14 +22,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 from itertools import repeat
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
-from gatekeeper.topology.homology import FOUR, label_cells
+from gatekeeper.topology.homology import label_cells
+from gatekeeper.topology.labelling import graph_components, label
+
+if TYPE_CHECKING:  # networkx is imported only when a graph is asked for
+    import networkx as nx
 
 __all__ = ["AirLayer", "AirStats", "air_stats", "label_air", "vertical_pairs", "AirStack", "AirRegions", "MAX_LEAKS"]
 
@@ -134,9 +135,7 @@ def label_air(filled: np.ndarray, has_holes: bool = True, cells: np.ndarray | No
                                         and not np.any(cells % w == w - 1))
         if ring_clear:
             return _label_air_runs(cells, h, w)
-    labels = np.empty(filled.shape, dtype=np.int32)
-    n = ndimage.label(~filled, structure=FOUR, output=labels)
-    return labels, int(n)
+    return label(~filled, 4)
 
 
 def _label_air_runs(cells: np.ndarray, h: int, w: int) -> tuple[np.ndarray, int]:
@@ -146,6 +145,9 @@ def _label_air_runs(cells: np.ndarray, h: int, w: int) -> tuple[np.ndarray, int]
     numbering of ndimage.label). O(k log k + h) for k filled cells, plus the O(h w) fill.
     Needs an outer ring of air (a run never wraps to the next row).
     """
+    from scipy.sparse import coo_matrix  # only large sparse crops come here: the import pays
+    from scipy.sparse.csgraph import connected_components
+
     row_start = np.arange(h, dtype=np.int64) * w
     gap_after = np.ones(len(cells), dtype=bool)
     gap_after[:-1] = cells[1:] != cells[:-1] + 1
@@ -403,6 +405,8 @@ class AirRegions:
     @cached_property
     def graph(self) -> nx.Graph:
         layer_cells, layer_sum_r, layer_sum_c, empty_edges, g = self._columns
+        import networkx as nx
+
         graph = nx.Graph()
         for layer, base in enumerate(self.base.tolist()):
             cells = layer_cells[layer]
@@ -432,6 +436,8 @@ class AirRegions:
         chains, small enough to draw. O(local regions + edges).
         """
         layer_cells, layer_sum_r, layer_sum_c, empty_edges, g = self._columns
+        import networkx as nx
+
         graph = nx.Graph()
         for layer, base in enumerate(self.base.tolist()):
             cells = np.asarray(layer_cells[layer], dtype=np.float64)
@@ -605,8 +611,7 @@ class AirStack:
         for lower, pairs in self._empty_edges:
             edges.append(np.column_stack([base[lower] + pairs[:, 0] - 1, base[lower + 1] + pairs[:, 1] - 1]))
         edges = np.concatenate(edges)
-        adj = coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n_ids, n_ids))
-        n_regions, comp = connected_components(adj, directed=False)
+        n_regions, comp = graph_components(n_ids, edges[:, 0], edges[:, 1])
         # Renumber the regions in order of their first id: the outside (the padding's region,
         # which holds id 0) becomes 0.
         order = np.empty(n_regions, dtype=np.int64)
@@ -699,7 +704,7 @@ def leak_clusters(air: AirLayer, candidates: np.ndarray, grid, keep: int = _CLUS
         return []
     w = candidates.shape[1]
     if len(flat) * 32 > candidates.size:  # many: the dense C labelling is cheaper
-        dense, m = ndimage.label(candidates, structure=np.ones((3, 3), dtype=bool))
+        dense, m = label(candidates, 8)
         lab = dense.ravel()[flat].astype(np.int64) - 1
     else:
         lab, m = label_cells(flat, w)

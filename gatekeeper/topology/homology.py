@@ -14,13 +14,14 @@ reference the Euler count is tested against, and what hole masks and hole sizes 
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+
+from gatekeeper.topology.labelling import label
 
 __all__ = ["EIGHT", "FOUR", "label_components", "euler_holes", "hole_regions", "background_holes",
            "label_cells", "euler_holes_cells", "cells_to_image", "fill_components"]
 
 EIGHT = np.ones((3, 3), dtype=bool)  # 8-connectivity (foreground)
-FOUR = ndimage.generate_binary_structure(2, 1)  # 4-connectivity (background, air)
+FOUR = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=bool)  # 4-connectivity (background, air)
 
 # Bit-quad weights for 8-connectivity, indexed by the window code a + 2b + 4c + 8d
 # (a top-left, b top-right, c bottom-left, d bottom-right): Q1 (one pixel) +1, Q3 (three) -1,
@@ -53,7 +54,7 @@ def label_components(image: np.ndarray) -> tuple[np.ndarray, int]:
 
     Notes
     -----
-    O(h w): one scipy.ndimage.label pass with the 3x3 structure.
+    O(h w): one labelling pass (topology.labelling) with 8-connectivity.
 
     Examples
     --------
@@ -64,9 +65,7 @@ def label_components(image: np.ndarray) -> tuple[np.ndarray, int]:
     image = np.asarray(image, dtype=bool)
     if image.size == 0:
         return np.zeros(image.shape, dtype=np.int32), 0
-    labels = np.empty(image.shape, dtype=np.int32)
-    n = ndimage.label(image, structure=EIGHT, output=labels)
-    return labels, int(n)
+    return label(image, 8)
 
 
 def euler_holes(labels: np.ndarray, n: int) -> np.ndarray:
@@ -157,8 +156,7 @@ def hole_regions(labels: np.ndarray) -> tuple[np.ndarray, int, np.ndarray]:
     padded = not _has_clear_border(labels)
     work = np.pad(labels, 1) if padded else labels
     background = work == 0
-    air = np.empty(work.shape, dtype=np.int32)
-    n_air = ndimage.label(background, structure=FOUR, output=air)
+    air, n_air = label(background, 4)
     outside = air[0, 0]  # the clear border is one background region
     if n_air <= 1:
         hole_labels = np.zeros(labels.shape, dtype=np.int32)

@@ -15,11 +15,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import repeat
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 
 from gatekeeper.results import ComponentTable, GraphSummary, HoleInfo, IslandTable, LayerInfo
+
+if TYPE_CHECKING:  # networkx (~0.15 s to import) is imported only when a graph is asked for
+    import networkx as nx
 
 __all__ = ["CellLabels", "LayerNodes", "MapperGraph", "component_attributes", "band_edges", "summarise_graph"]
 
@@ -248,12 +251,12 @@ def _component_sums(comp: CellLabels) -> tuple:
 def _dense_attributes(comp: CellLabels, grid, layer, holes, hole_sizes) -> LayerNodes:
     """component_attributes from a dense label image: per component, row and column counts
     over its bounding box (O(bbox) each), cheaper than listing a filled-in solid's cells."""
-    from scipy import ndimage
+    from gatekeeper.topology.labelling import bounding_boxes
 
     r = grid.xy_mm
     n = comp.n
     h, w = comp.image.shape
-    boxes = (ndimage.find_objects(comp.image, max_label=n) if n > 4 else [(slice(0, h), slice(0, w))] * n)
+    boxes = (bounding_boxes(comp.image, n) if n > 4 else [(slice(0, h), slice(0, w))] * n)
     cells = np.empty(n, np.int64)
     bbox = np.empty((n, 4))
     centroid = np.empty((n, 2))
@@ -371,8 +374,7 @@ class MapperGraph:
 
     def bodies(self) -> int:
         """Connected components of the graph. O(nodes + edges)."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
+        from gatekeeper.topology.labelling import graph_components
 
         n = self.number_of_nodes()
         if n == 0:
@@ -381,8 +383,7 @@ class MapperGraph:
         base = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (layers,) global id of (i, 0)
         pairs = [e + [base[i - 1], base[i]] for i, e in enumerate(self.edges) if i > 0 and len(e)]
         edges = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
-        adj = coo_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
-        return int(connected_components(adj, directed=False)[0])
+        return graph_components(n, edges[:, 0], edges[:, 1])[0]
 
     def summary(self, reuse: GraphSummary | None = None, changed: set[int] | None = None) -> GraphSummary:
         """Bodies, cycles, holes and islands, and every layer's components (what summarise_graph gives).
@@ -419,6 +420,8 @@ class MapperGraph:
 
         O(nodes + edges), with a Python dict per node: for the reports, not the analysis.
         """
+        import networkx as nx
+
         graph = nx.Graph()
         for nodes, island in zip(self.layers, self.islands()):
             graph.add_nodes_from(nodes.attributes(island))
@@ -473,6 +476,7 @@ def summarise_graph(graph: nx.Graph, grid, reuse: GraphSummary | None = None,
     --------
     >>> from gatekeeper.topology.layers import LayerGrid
     >>> g = LayerGrid.covering(np.array([[0, 0, 0], [1, 1, 1.0]]), 1.0, 0.5, 0.25)
+    >>> import networkx as nx
     >>> G = nx.Graph()
     >>> for i in range(3):
     ...     G.add_node((i, 0), layer=i, component=0, z_mm=i * 0.5, cells=1, bbox_mm=[0, 0, 1, 1],
@@ -483,6 +487,8 @@ def summarise_graph(graph: nx.Graph, grid, reuse: GraphSummary | None = None,
     (2, 0, 1, 2)
     """
     n_nodes, n_edges = graph.number_of_nodes(), graph.number_of_edges()
+    import networkx as nx
+
     bodies = nx.number_connected_components(graph) if n_nodes else 0
     supported = set()
     for a, b in graph.edges:

@@ -141,13 +141,13 @@ def ripser_holes(labels: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     >>> [a.tolist() for a in ripser_holes(ring, 1)]
     [[1], [1]]
     """
-    from scipy import ndimage
+    from gatekeeper.topology.labelling import bounding_boxes
 
     h0 = np.zeros(n, dtype=np.int64)
     h1 = np.zeros(n, dtype=np.int64)
-    if n == 0:  # find_objects cannot scan an empty layer's (0, 0) image
+    if n == 0:  # an empty layer's (0, 0) image has no boxes
         return h0, h1
-    for k, sl in enumerate(ndimage.find_objects(labels, max_label=n)):
+    for k, sl in enumerate(bounding_boxes(labels, n)):
         if sl is None:
             continue
         rr, cc = np.nonzero(labels[sl] == k + 1)

@@ -25,26 +25,28 @@ import gc
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
-import networkx as nx
 import numpy as np
-from scipy import ndimage
 
 from gatekeeper.results import EmptySpace, GraphSummary, HoleInfo, Leak
 from gatekeeper.topology.empty_space import (AirLayer, AirRegions, AirStack, AirStats, air_stats, label_air,
                                              layer_candidates, leak_clusters, rank_openings)
-from gatekeeper.topology.homology import (EIGHT, cells_to_image, euler_holes, euler_holes_cells, fill_components,
+from gatekeeper.topology.homology import (cells_to_image, euler_holes, euler_holes_cells, fill_components,
                                           hole_regions, label_cells, label_components)
+from gatekeeper.topology.labelling import bounding_boxes, dilate8
 from gatekeeper.topology.layers import LayerGrid, LayerRaster, rasterise_layer, slab_points
 from gatekeeper.topology.mapper import CellLabels, LayerNodes, MapperGraph, band_edges, component_attributes
+
+if TYPE_CHECKING:  # networkx is imported only when a graph is asked for
+    import networkx as nx
 
 __all__ = ["LayerGrid", "LayerView", "TopologyResult", "run_topology"]
 
 InsideMask = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 # Sparse kernels (work per filled cell) win while the filled cells are under 1/_SPARSE_SHARE of
-# the crop; above that, scipy.ndimage's dense passes (work per crop cell, in C) are cheaper.
+# the crop; above that, the dense labelling passes (work per crop cell, in C) are cheaper.
 # The sparse labelling also has a fixed cost (a sparse matrix and its connected components,
 # ~0.4 ms) that a small crop never earns back: on the dragon's vertices at 0.2 / 0.4 mm (crops
 # of ~26k cells, ~650 filled) ndimage.label took 0.04 s for the 500 layers, the sparse one 0.22 s.
@@ -138,11 +140,11 @@ class TopologyResult:
 
     @property
     def empty_graph(self) -> nx.Graph:
-        return self._air.graph if self._air is not None else nx.Graph()
+        return self._air.graph if self._air is not None else _no_graph()
 
     def empty_region_graph(self) -> nx.Graph:
         """The empty-space graph with each layer's air merged per global region (AirRegions.region_graph)."""
-        return self._air.region_graph() if self._air is not None else nx.Graph()
+        return self._air.region_graph() if self._air is not None else _no_graph()
 
     def layer_view(self, i: int) -> LayerView:
         """Recompute layer i's rasters from the source, over the whole (ny, nx) grid.
@@ -204,6 +206,12 @@ class TopologyResult:
             hole_mask=full(hole_labels > 0, bool), air_outside=outside, air_enclosed=enclosed,
             inside_model=None if self._inside is None else full(cur.inside, bool), leak_mask=full(leak, bool),
         )
+
+
+def _no_graph() -> "nx.Graph":
+    import networkx as nx
+
+    return nx.Graph()
 
 
 @dataclass
@@ -298,7 +306,7 @@ def _hole_infos(labels: np.ndarray, n: int, origin: tuple[int, int], grid: Layer
     mr = np.bincount(lab, weights=rr, minlength=n_holes + 1) / np.maximum(cells, 1)
     mc = np.bincount(lab, weights=cc, minlength=n_holes + 1) / np.maximum(cells, 1)
     r = grid.xy_mm
-    slices = ndimage.find_objects(holes) if with_bars else [None] * n_holes
+    slices = bounding_boxes(holes, n_holes) if with_bars else [None] * n_holes
     for j in range(1, n_holes + 1):
         birth = death = None
         if with_bars:
@@ -306,7 +314,7 @@ def _hole_infos(labels: np.ndarray, n: int, origin: tuple[int, int], grid: Layer
 
             ys, xs = slices[j - 1]
             sl = (slice(max(ys.start - 1, 0), ys.stop + 1), slice(max(xs.start - 1, 0), xs.stop + 1))
-            ring = ndimage.binary_dilation(holes[sl] == j, structure=EIGHT) & (labels[sl] == owner[j - 1] + 1)
+            ring = dilate8(holes[sl] == j) & (labels[sl] == owner[j - 1] + 1)
             bar = hole_bar(np.argwhere(ring))
             if bar is not None:
                 birth, death = bar
