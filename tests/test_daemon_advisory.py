@@ -6,7 +6,8 @@ perimeter removed on layers 40-42 (tests/slicers/defects.py): a true leak that e
 Advisory mode streams it to the printer, says in the journal and the reports that it would have been
 held and why, and `jobs stats` counts it under "watertight"; a safety reason (a hotend temperature
 above the profile's limit, another printer than the G-code's) is held in advisory mode too. An upload
-over the OctoPrint API, as PrusaSlicer sends it, shows the would-hold in the API.
+over the OctoPrint API, as PrusaSlicer sends it, shows the would-hold in the API. A model paired with
+another model's real G-code ("not this model", docs/pairs.md) is advice: streamed, counted under "same model".
 """
 
 from __future__ import annotations
@@ -144,3 +145,21 @@ def test_an_upload_as_from_prusaslicer_is_released_in_advisory_mode_and_the_api_
     assert row["would_hold"] == job.would_hold and row["first_reason"] == line
     assert detail["advisory"] == line and detail["state"] == "awaiting_clear"
     assert job_lines(running.printer.executed)  # the printer received the job
+
+
+def test_advisory_mode_streams_a_pair_whose_gcode_is_of_another_model(tmp_path, corpus_dir, capsys):
+    matrix, config = slicing.load_matrix(), slicing.load_matrix().configs["prusa-defaults"]
+    if reason := slicing.missing(config):
+        pytest.skip(reason)
+    mesh = slicing.fitted_mesh(matrix.models["testmodel"])
+    other = slicing.slice_model(matrix.models["20mmbox-crlf"], config)  # a sound G-code, of the 20 mm box
+    printer, port = new_sim()
+    root = tmp_path / "queue"
+    drop(root, "part.stl", mesh.read_bytes())
+    commands = gcode_commands(drop(root, "part.gcode", other.read_bytes()))
+    job = run_once(make_config(root, port, policy=ADVISORY))[0]
+    assert job.state == "awaiting_clear" and {f.role for f in job.files} >= {"model", "gcode"}
+    assert [r for r in job.would_hold if r.startswith("same model: not this model: ")] == job.would_hold != []
+    assert_streamed_exactly_once(printer.executed, commands)
+    assert [(r["rule"], r["kind"], r["would_hold"]) for r in _stats(root, capsys)["reasons"]] == [
+        ("same model", "advice", 1)]
