@@ -20,7 +20,10 @@ nozzle (`PRINTER_VARIANT`). Then it compares two such runs, ignoring timings, ve
     python tools/compare_reports.py diff /tmp/before.json /tmp/after.json
 
 ``collect`` runs the tree's code in a child interpreter (the tree first on sys.path), so the
-two runs never share imported modules. Exit code of ``diff``: 0 when nothing differs, 1 otherwise.
+two runs never share imported modules. ``--layer-height`` / ``--xy-resolution`` judge every file
+at that resolution (CLI flags and the daemon's CLI resolution alike); ``--dragon PATH`` adds the
+Stanford dragon, y up and scaled to 100 mm as the paper has it (and its vertices alone,
+``--points-only``, through the CLI). Exit code of ``diff``: 0 when nothing differs, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -65,13 +68,15 @@ def _inputs(folders: dict[str, Path], samples_dir: Path) -> list[tuple[str, Path
 def _cli(path: Path, *options: str) -> dict:
     from gatekeeper.cli import main
 
-    out, err = io.StringIO(), io.StringIO()
+    # stdout with bytes underneath, as a terminal's or a pipe's: the CLI streams its JSON there
+    out, err = io.TextIOWrapper(io.BytesIO(), encoding="utf-8"), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main(["analyze", str(path), "--json", "-q", *options])
         except SystemExit as exc:  # argparse
             code = exc.code
-    text = out.getvalue()
+    out.flush()
+    text = out.buffer.getvalue().decode("utf-8")
     try:
         report = json.loads(text) if text.strip() else None
     except json.JSONDecodeError:
@@ -95,7 +100,12 @@ def _daemon(path: Path, job: int, reports: Path, **options) -> dict:
             "report": json.loads(written.read_text()) if written is not None else None}
 
 
-def _collect(out: Path, corpus: Path, extra: Path | None) -> None:
+# --layer-height / --xy-resolution / --dragon of this run: (CLI flags, JudgeRequest fields) per input
+_RESOLUTION: tuple[list[str], dict] = ([], {})
+_DRAGON_OPTIONS = (["--up", "y", "--scale-to-height", "100"], {"up": "y", "scale_to_height_mm": 100.0})
+
+
+def _collect(out: Path, corpus: Path, extra: Path | None, dragon: Path | None = None) -> None:
     from gatekeeper.analysis import GCODE_SUFFIXES
 
     folders = {"corpus": corpus, **({"extra": extra} if extra is not None else {})}
@@ -105,16 +115,25 @@ def _collect(out: Path, corpus: Path, extra: Path | None) -> None:
         reports.mkdir()
         records = {}
         job = 0
-        for name, path in _inputs(folders, samples):
+        inputs = [(name, path, ([], {})) for name, path in _inputs(folders, samples)]
+        if dragon is not None:
+            inputs.append((f"dragon/{dragon.name}", dragon, _DRAGON_OPTIONS))
+        flags, fields = _RESOLUTION
+        for name, path, (model_flags, model_fields) in inputs:
             job += 1
-            records[name] = {"cli": _cli(path), "daemon": _daemon(path, job, reports)}
+            records[name] = {"cli": _cli(path, *flags, *model_flags),
+                             "daemon": _daemon(path, job, reports, **fields, **model_fields)}
             if path.suffix.lower() in GCODE_SUFFIXES:
                 job += 1
-                records[name + "@prusa-mk4"] = {"cli": _cli(path, "--profile", PRINTER_VARIANT["profile"]),
-                                                "daemon": _daemon(path, job, reports, **PRINTER_VARIANT)}
+                records[name + "@prusa-mk4"] = {"cli": _cli(path, "--profile", PRINTER_VARIANT["profile"], *flags),
+                                                "daemon": _daemon(path, job, reports, **PRINTER_VARIANT, **fields)}
+            if name.startswith("dragon/"):  # and its raw vertices, as the paper's dragon (the CLI only)
+                records[name + "@points-only"] = {"cli": _cli(path, *flags, *model_flags, "--points-only")}
             print(f"{name}: cli exit {records[name]['cli']['exit']}, daemon {records[name]['daemon']['decision']}",
                   file=sys.stderr, flush=True)
         folders = {str(folder): f"<{label}>" for label, folder in folders.items()}
+        if dragon is not None:
+            folders[str(dragon.parent)] = "<dragon>"
         import gatekeeper
 
         tree = Path(gatekeeper.__file__).resolve().parents[1]
@@ -218,6 +237,10 @@ def main(argv: list[str] | None = None) -> int:
     child.add_argument("--corpus", type=Path, required=True)
     child.add_argument("--extra", type=Path)
     child.add_argument("--out", type=Path, required=True)
+    for command in (collect, child):
+        command.add_argument("--dragon", type=Path, help="also the Stanford dragon (y up, 100 mm high)")
+        command.add_argument("--layer-height", type=float, help="judge every file at this layer height (mm)")
+        command.add_argument("--xy-resolution", type=float, help="and this xy cell (mm)")
     slice_ = sub.add_parser("make-extra", help="slice the --extra inputs with prusa-slicer")
     slice_.add_argument("folder", type=Path)
     compare = sub.add_parser("diff", help="compare two collected runs")
@@ -230,11 +253,19 @@ def main(argv: list[str] | None = None) -> int:
         make_extra(args.folder)
         return 0
     if args.command == "_child":
-        _collect(args.out, args.corpus, args.extra)
+        resolution = {"layer_height_mm": args.layer_height, "xy_mm": args.xy_resolution}
+        _RESOLUTION[0].extend(f for key, flag in (("layer_height_mm", "--layer-height"), ("xy_mm", "--xy-resolution"))
+                              if resolution[key] is not None for f in (flag, str(resolution[key])))
+        if any(v is not None for v in resolution.values()):
+            _RESOLUTION[1]["cli_resolution"] = {k: v for k, v in resolution.items() if v is not None}
+        _collect(args.out, args.corpus, args.extra, args.dragon)
         return 0
     env = {k: v for k, v in os.environ.items() if not k.startswith("GATEKEEPER_")}
     env["PYTHONPATH"] = str(args.tree.resolve())
     extra = ["--extra", str(args.extra.resolve())] if args.extra is not None else []
+    extra += ["--dragon", str(args.dragon.resolve())] if args.dragon is not None else []
+    extra += [f for flag, value in (("--layer-height", args.layer_height), ("--xy-resolution", args.xy_resolution))
+              if value is not None for f in (flag, str(value))]
     return subprocess.call([sys.executable, str(Path(__file__).resolve()), "_child", "--corpus",
                             str(args.corpus.resolve()), "--out", str(args.out.resolve()), *extra],
                            env=env, cwd=tempfile.gettempdir())
