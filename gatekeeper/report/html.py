@@ -105,18 +105,27 @@ def report_data(outcome, *, max_slices: int = MAX_SLICES, max_side: int = MAX_SL
     if first not in layers and layers:
         layers[int(np.argmin([abs(i - first) for i in layers]))] = first
         layers.sort()
-    views = {i: topology.layer_view(i) for i in layers}
-    data["slices"] = [encode_view(views[i], max_side=max_side) for i in layers]
+    # A layer view is a dozen full-grid arrays (47 MB at 0.05 mm on the dragon: 40 of them took a
+    # resin report to 2.3 GB), so one at a time: encoded, its points tagged, dropped.
+    points = sample_points(outcome.model, outcome.source, max_points)
+    tags = tag_points(points, grid, {})  # (layer, filled, solid) per point, -1 until a view tags it
+    data["slices"] = []
+    for i in layers:
+        view = topology.layer_view(i)
+        data["slices"].append(encode_view(view, max_side=max_side))
+        _, filled, solid = tag_points(points, grid, {i: view})
+        mine = tags[0] == i
+        tags[1][mine], tags[2][mine] = filled[mine], solid[mine]
+        del view
     data["initial_layer"] = first
     islands = (report.solid or report.filled).island_nodes
     first_island = next((i for i in islands if i.layer == first), None)
     # the island that explains a hold is selected when the page opens
     data["initial_node"] = None if first_island is None else [first_island.layer, first_island.component]
 
-    points = sample_points(outcome.model, outcome.source, max_points)
     if len(points):
         bounds = np.stack([points.min(axis=0), points.max(axis=0)])  # (2, 3) mm
-        layer, filled, solid = tag_points(points, grid, views)
+        layer, filled, solid = tags
         data["points"] = {"bounds": bounds.round(4).tolist(), "q": quantise(points, bounds),
                           "layer": layer.tolist(), "filled": filled.tolist(), "solid": solid.tolist()}
     else:
