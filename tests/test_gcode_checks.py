@@ -317,9 +317,10 @@ def test_bgcode_written_by_libbgcode(tmp_path, compression, encoding):
     assert rep.model.format == "bgcode" and rep.layers == ref.layers
     if encoding == "MeatPack":
         # plain MeatPack drops every comment, the slicer's ;TYPE: markers with them: the skirt ring
-        # stands apart on the bed (the rule for marker-less files), and inside/outside falls back
-        # to the point-cloud criterion
-        assert "no outer perimeter markers: inside/outside by the point-cloud criterion" in rep.model.notes
+        # stands apart on the bed (the rule for marker-less files), and inside is what the closed
+        # runs of extrusion enclose
+        assert "no feature markers: inside is what the closed runs of extrusion enclose" in rep.model.notes
+        assert rep.empty.watertight is True
         assert rep.solid.bodies == ref.solid.bodies
         assert "skirt/brim/purge" in rep.model.notes[1] and " 0 skirt/brim/purge" not in rep.model.notes[1]
     else:

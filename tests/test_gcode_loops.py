@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gatekeeper.gcode.source import _closed_loops, _outer_loops
+from gatekeeper.gcode.source import _closed_loops, _outer_loops, _polygon_area, boundary_loops
 
 
 def _circles(n_layers, per_layer, chords, radius=20.0):
@@ -79,3 +79,17 @@ def test_a_wipe_is_not_a_travel_leading_into_the_next_piece():
     loops, _ = _outer_loops([np.concatenate([loop, wipe, travel, strip, wipe2])], tol_mm=0.11)
     loops = _closed_loops(loops, 0.45)  # the strip's path ends 2 mm from its start: open
     assert len(loops[0]) == 1 and loops[0][0][:, 0].max() < 115
+
+
+def _square(r, c=(0.0, 0.0)):
+    return np.array([[c[0] - r, c[1] - r], [c[0] + r, c[1] - r], [c[0] + r, c[1] + r], [c[0] - r, c[1] + r]])
+
+
+def test_without_markers_a_family_with_air_in_its_innermost_loop_is_a_ring_or_nothing():
+    # every perimeter is a loop (a file without markers): 10 / 9.5 / 9 mm squares, one family
+    family = [_square(10), _square(9.5), _square(9)]
+    areas = lambda loops: sorted(round(abs(_polygon_area(lp))) for lp in loops)
+    assert areas(boundary_loops(family, 0.45, lambda lp: True)) == [400]  # infill within: a contour
+    assert areas(boundary_loops(family, 0.45, lambda lp: False)) == [324, 400]  # air within: the ring between
+    assert boundary_loops([_square(10)], 0.45, lambda lp: False) == []  # a skirt round a foot: nothing
+    assert areas(boundary_loops(family, 0.45)) == [400]  # with markers (overhang loops): as before

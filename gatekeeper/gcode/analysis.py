@@ -250,6 +250,8 @@ def _notes(settings, source, parser) -> list[str]:
     notes.extend(st.bead_notes)
     if not source.has_inside:
         notes.append("no outer perimeter markers: inside/outside by the point-cloud criterion")
+    elif st.loops_from_runs:
+        notes.append("no feature markers: inside is what the closed runs of extrusion enclose")
     elif st.open_outer_loops:
         notes.append(f"{st.open_outer_loops} outer perimeter path(s) did not return to their start (closed by a chord)")
     notes.append(f"{st.print_layers:,} printed layers in {source.n_layers:,} levels (first layer at z {st.z_first_mm:.3f} mm)")

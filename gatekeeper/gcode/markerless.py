@@ -6,6 +6,11 @@ of one level (its extrusion's cells, 8-connected) that shares no cell with the e
 the levels right below and above it stands apart on the bed, and is not the part. The part's
 first layers always carry the next layer; a skirt (one layer high), a purge line, or a prime
 blob does not. Higher up nothing is dropped: a lone piece in mid-print is a defect to report.
+
+Inside and outside without markers: a perimeter is a closed run of extrusion (the nozzle
+extrudes without a break back to where it began), so `perimeter_moves` hands the outer-loop
+tracer every extruding move; the closed runs of a layer come in concentric families (a
+contour's or a hole's perimeters) whose boundary loop bounds the part (source.boundary_loops).
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ import numpy as np
 
 from gatekeeper.topology.labelling import label
 
-__all__ = ["BED_LAYERS", "apart_on_the_bed"]
+__all__ = ["BED_LAYERS", "apart_on_the_bed", "perimeter_moves"]
 
 BED_LAYERS = 3  # the first layer, and a purge line or first layer printed a step higher or lower
 
@@ -80,3 +85,21 @@ def apart_on_the_bed(rows: np.ndarray, layer: np.ndarray, tops: np.ndarray, cell
         lone = ~touched[labels[mine[:, 1], mine[:, 2]]]
         out[sel[np.unique(mine[lone, 0])]] = True
     return out
+
+
+def perimeter_moves(rows: np.ndarray, layer: np.ndarray) -> np.ndarray:
+    """Rows for the outer-loop tracer (source._outer_loops) from a marker-less file's extrusion.
+
+    Parameters
+    ----------
+    rows : (m, >= 4) x0 y0 x1 y1 of the part's extruding moves, in file order, mm
+    layer : (m,) int printed layer of each
+
+    Returns
+    -------
+    (m, 7) x0 y0 x1 y1 layer how outer: every move extruding (how 1) and not outer-typed
+    (outer 0), so each closed run of extrusion is a loop kept for `boundary_loops`, and a run
+    that does not close is dropped where the nozzle leaves it.
+    """
+    m = len(rows)
+    return np.column_stack([np.asarray(rows[:, :4], np.float64), layer, np.ones(m), np.zeros(m)])

@@ -60,6 +60,7 @@ class ToolpathStats:
     min_layer_step_mm: float | None = None
     max_layer_step_mm: float | None = None
     bead_notes: list[str] = field(default_factory=list)  # how bead widths were found (volumetric E, filament)
+    loops_from_runs: bool = False  # no feature markers: the loops are the closed runs of extrusion
 
 
 class _Spool:
@@ -239,7 +240,8 @@ class ToolpathSource:
             raise GcodeError("no G-code commands in the file (is it G-code?)", path)
         if stats.part_segments == 0:
             raise GcodeError("no extrusion of the part: the G-code lays no material (only travel, or only skirt/support)", path)
-        if not parser.summary.layer_markers and len(parser.features) == 1:
+        markerless = not parser.summary.layer_markers and len(parser.features) == 1
+        if markerless:
             # no markers of any kind: skirt and purge lines are found by their shape (imported
             # here: its labeller is not needed by files with markers)
             from gatekeeper.gcode.markerless import apart_on_the_bed
@@ -266,8 +268,12 @@ class ToolpathSource:
         outer = np.concatenate(outer_moves) if outer_moves else np.zeros((0, 8))
         keep = outer_layer >= 0
         seams: dict[int, list[np.ndarray]] = {}
-        loops, n_open = _outer_loops([np.column_stack([outer[keep, :4], outer_layer[keep], outer[keep, 5:7]])],
-                                     tol_mm=0.25 * max(width, xy_mm), seams=seams)
+        stats.loops_from_runs = markerless
+        if markerless:
+            from gatekeeper.gcode.markerless import perimeter_moves
+        traced = (perimeter_moves(part_rows, part_layer) if markerless  # closed runs of extrusion
+                  else np.column_stack([outer[keep, :4], outer_layer[keep], outer[keep, 5:7]]))
+        loops, n_open = _outer_loops([traced], tol_mm=0.25 * max(width, xy_mm), seams=seams)
         loops = _closed_loops(loops, max(width, xy_mm))
         stats.outer_loops = sum(len(v) for v in loops.values())
         stats.open_outer_loops = n_open
@@ -561,8 +567,28 @@ class ToolpathSource:
         loops = list(self.outer_loops.get(k, []))
         # a layer bridged over air has only overhang perimeters, outer and inner alike: keep
         # the boundary loop of each concentric family (see `boundary_loops`)
-        loops += boundary_loops(self.outer_loops.get(-1 - k, []), self.xy_mm)
+        probe = (lambda lp: self._extrudes_within(k, lp)) if self.stats.loops_from_runs else None
+        loops += boundary_loops(self.outer_loops.get(-1 - k, []), self.xy_mm, probe)
         return even_odd_mask(loops, xs, ys)
+
+    def _extrudes_within(self, k: int, loop: np.ndarray) -> bool:
+        """Whether level k extrudes inside `loop`, 2-5 cells from it: past its own bead and the next
+        perimeter's, where a contour's infill meets its perimeters (a skirt's or a hole's loop has
+        air there)."""
+        image = self._layer_image(k).reshape(self._ny, self._nx)
+        b, r = self.bounds_mm[0], self.xy_mm
+        lo = np.clip(np.floor((loop.min(axis=0) - b[:2]) / r).astype(int), 0, None)
+        hi = np.minimum(np.ceil((loop.max(axis=0) - b[:2]) / r).astype(int) + 1, (self._nx, self._ny))
+        xs, ys = b[0] + (np.arange(lo[0], hi[0]) + 0.5) * r, b[1] + (np.arange(lo[1], hi[1]) + 0.5) * r
+        within = even_odd_mask([loop], xs, ys)
+        edge = np.zeros(self._nx * self._ny, bool)
+        edge[supercover_cells(np.column_stack([loop, np.roll(loop, -1, axis=0)]), b[:2], r, self._nx, self._ny)] = True
+        edge = edge.reshape(self._ny, self._nx)[lo[1]:hi[1], lo[0]:hi[0]]
+        grown = [edge]
+        for _ in range(5):
+            e = grown[-1]
+            grown.append(e | np.roll(e, 1, 0) | np.roll(e, -1, 0) | np.roll(e, 1, 1) | np.roll(e, -1, 1))
+        return bool(np.any(image[lo[1]:hi[1], lo[0]:hi[0]] & within & grown[5] & ~grown[2]))
 
 
 def supercover_cells(seg: np.ndarray, origin: np.ndarray, cell_mm: float, nx: int, ny: int) -> np.ndarray:
@@ -685,14 +711,19 @@ def _polygon_area(lp: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def boundary_loops(loops: list[np.ndarray], width_mm: float) -> list[np.ndarray]:
+def boundary_loops(loops: list[np.ndarray], width_mm: float,
+                   holds_material: Callable[[np.ndarray], bool] | None = None) -> list[np.ndarray]:
     """From all perimeter loops of a layer, the ones that bound the part (for even-odd fill).
 
     Perimeters come in concentric families, one loop per perimeter about one line width
     apart. Each loop's parent is the smallest loop containing it; a loop within 1.6 widths of
     its parent (area difference over perimeter) belongs to its family, otherwise it starts a
     new family, which alternates between contour and hole going inwards. A contour family is
-    bounded by its outermost loop, a hole family by its innermost.
+    bounded by its outermost loop, a hole family by its innermost. A family in no loop is a
+    contour, unless `holds_material(its innermost loop)` says nothing is extruded within it (a
+    file without markers, whose loops are every perimeter): then its loops are a ring's, a
+    contour's and a hole's perimeters closer than a family's spacing, bounded by its outermost
+    and innermost loops (one loop alone bounds nothing: a one-bead ring).
 
     O(L^2 p) for L loops of p vertices (L is a few dozen at most).
 
@@ -702,7 +733,7 @@ def boundary_loops(loops: list[np.ndarray], width_mm: float) -> list[np.ndarray]
     >>> [round(abs(_polygon_area(lp)), 2) for lp in boundary_loops([sq(10), sq(9.6), sq(5), sq(4.6)], 0.4)]
     [400.0, 84.64]
     """
-    if len(loops) <= 1:
+    if len(loops) <= 1 and holds_material is None:
         return list(loops)
     areas = np.array([abs(_polygon_area(lp)) for lp in loops])
     lengths = np.array([float(np.hypot(*(np.roll(lp, -1, axis=0) - lp).T).sum()) for lp in loops])
@@ -722,9 +753,19 @@ def boundary_loops(loops: list[np.ndarray], width_mm: float) -> list[np.ndarray]
         else:
             family[i] = i
             is_hole[i] = False if j is None else not is_hole[family[j]]
+    ring = set()  # root families with nothing extruded within their innermost loop
+    if holds_material is not None:
+        for root in {f for f in family.values() if parent.get(f) is None}:
+            innermost = min((i for i, f in family.items() if f == root), key=lambda i: areas[i])
+            if not holds_material(loops[innermost]):
+                ring.add(root)
     keep = []
     for root in set(family.values()):
         members = [i for i, f in family.items() if f == root]
+        if root in ring:  # a contour's and a hole's perimeters in one family: the ring between
+            keep += [loops[i] for i in {max(members, key=lambda i: areas[i]), min(members, key=lambda i: areas[i])}] \
+                if len(members) > 1 else []
+            continue
         pick = min(members, key=lambda i: areas[i]) if is_hole[root] else max(members, key=lambda i: areas[i])
         keep.append(loops[pick])
     return keep
