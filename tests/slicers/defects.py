@@ -144,3 +144,36 @@ def part_extent(text: str) -> tuple[float, float, float, float]:
             xs.append(mv["end"][0])
             ys.append(mv["end"][1])
     return min(xs), min(ys), max(xs), max(ys)
+
+
+def layer_top_z(text: str, n: int) -> float:
+    """The z of marker layer n (0 = the first `;LAYER_CHANGE` / `;LAYER:`): where its first
+    extruding move is (Cura moves to a layer's z before its marker), mm."""
+    walker, z = _Walker(), None
+    for line in text.splitlines():
+        mv = walker.step(line)
+        if mv and "Z" in mv["words"]:
+            z = float(mv["words"]["Z"])
+        if mv and mv["de"] > 0 and walker.layer == n:
+            return z
+    raise ValueError(f"no extrusion in layer {n}")
+
+
+def box_with_a_hole(size: float = 20.0, wall: float = 1.6, hole: float = 2.0):
+    """A closed hollow box (walls `wall` mm) with a `hole` mm square opening through its +x wall at
+    mid-height whose tunnel faces are missing: a mesh with a hole in its wall (trimesh.Trimesh,
+    mm, standing on z 0; open, not watertight). A wall thinner than the hole is wide: the slicer
+    joins each side's cut ends across the wall rather than to each other, so it keeps the hole."""
+    import manifold3d
+    import numpy as np
+    import trimesh
+
+    cube = manifold3d.Manifold.cube
+    tunnel = cube([wall + 2, hole, hole], True).translate([size / 2 - wall / 2, 0, 0])
+    mesh = (cube([size] * 3, True) - cube([size - 2 * wall] * 3, True) - tunnel).translate([0, 0, size / 2]).to_mesh()
+    t = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts))
+    c = t.triangles_center
+    inner, outer = size / 2 - wall, size / 2
+    t.update_faces(~((c[:, 0] > inner + 1e-6) & (c[:, 0] < outer - 1e-6)))  # the tunnel's sides
+    t.remove_unreferenced_vertices()
+    return t

@@ -83,6 +83,8 @@ class Matrix:
     skips: dict[tuple[str, str], str]  # (model, config) -> reason
     ci: list[tuple[str, str]]
     excluded: dict[str, str]
+    expects: dict[tuple[str, str], str] = field(default_factory=dict)  # (model, config) -> verdict ([[expect]])
+    unsound: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)  # skipped: mesh held at (layer, xy)
 
     def pairs(self) -> list[tuple[Model, Config]]:
         """Every (model, config) the matrix runs, in file order."""
@@ -92,6 +94,10 @@ class Matrix:
     def skip_reason(self, model: str, config: str) -> str | None:
         return self.skips.get((model, config)) or self.skips.get(("*", config)) or self.skips.get((model, "*"))
 
+    def expect(self, model: Model, config: Config) -> str:
+        """The verdict the pair's G-code must get: an [[expect]] entry's, else the model's."""
+        return self.expects.get((model.name, config.name), model.expect)
+
 
 def load_matrix(path: Path = MATRIX) -> Matrix:
     """Read matrix.toml (see its comments for the fields)."""
@@ -99,11 +105,16 @@ def load_matrix(path: Path = MATRIX) -> Matrix:
     configs = {name: Config(name, spec["slicer"], spec) for name, spec in doc["configs"].items()}
     models = {name: Model(name, spec["source"], spec.get("expect", "release")) for name, spec in doc["models"].items()}
     skips = {(s["model"], s["config"]): s["reason"] for s in doc.get("skip", [])}
+    unsound = {(s["model"], s["config"]): tuple(s["mesh_held_at"]) for s in doc.get("skip", []) if "mesh_held_at" in s}
+    expects = {(e["model"], e["config"]): e["verdict"] for e in doc.get("expect", [])}
     ci = [tuple(pair.split("/", 1)) for pair in doc.get("ci", [])]
     for model, config in ci:
         if model not in models or config not in configs:
             raise ValueError(f"{path}: ci pair {model}/{config} names an unknown model or configuration")
-    return Matrix(configs, models, skips, ci, dict(doc.get("excluded", {})))
+    for model, config in expects:
+        if model not in models or config not in configs:
+            raise ValueError(f"{path}: [[expect]] {model}/{config} names an unknown model or configuration")
+    return Matrix(configs, models, skips, ci, dict(doc.get("excluded", {})), expects, unsound)
 
 
 # ----------------------------------------------------------------------------------------- tools
@@ -165,6 +176,12 @@ def _source_mesh(model: Model):
         from gatekeeper import samples
 
         mesh = getattr(samples, ident)()
+        digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
+        return mesh.vertices, mesh.faces, digest
+    if kind == "defects":  # a defective mesh made in code (tests/slicers/defects.py)
+        import defects
+
+        mesh = getattr(defects, ident)()
         digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
         return mesh.vertices, mesh.faces, digest
     raise ValueError(f"model {model.name}: unknown source {model.source!r}")
@@ -340,34 +357,39 @@ def _cmd_matrix(matrix: Matrix, configs: list[str], models: list[str], run_analy
             continue
         verdict = analyze(path, profile=config.profile, supports=config.supports)
         results.append((model, config, path, verdict))
-        ok = verdict.decision == model.expect
+        ok = verdict.decision == matrix.expect(model, config)
         print(f"{'ok  ' if ok else 'FAIL'} {model.name}/{config.name} ({path.name}): {verdict.line}", flush=True)
-    wrong = [r for r in results if r[3].decision != r[0].expect]
+    wrong = [r for r in results if r[3].decision != matrix.expect(r[0], r[1])]
     if run_analysis:
         counts = {d: sum(r[3].decision == d for r in results) for d in ("release", "warn", "hold", "error")}
         print(f"counts: {len(results)} pairs: " + ", ".join(f"{k} {v}" for k, v in counts.items())
               + f"; not as expected {len(wrong)}")
     if findings is not None:
-        findings.write_text(_findings_markdown(results, wrong), encoding="utf-8")
+        findings.write_text(_findings_markdown(matrix, results, wrong), encoding="utf-8")
     return 1 if wrong else 0
 
 
-def _findings_markdown(results: list, wrong: list) -> str:
-    """The pairs whose verdict is not the model's expected one, by configuration, with the reasons."""
+def _findings_markdown(matrix: Matrix, results: list, wrong: list) -> str:
+    """The pairs whose verdict is not the expected one, by configuration, with the reasons."""
+    sound = [r for r in results if matrix.expect(r[0], r[1]) == "release"]
+    defects = [r for r in results if matrix.expect(r[0], r[1]) != "release"]
     lines = [f"{len(results)} pairs judged; {len(wrong)} not as expected "
-             f"({sum(r[3].decision != 'release' and r[0].expect == 'release' for r in results)} false holds "
-             f"of {sum(r[0].expect == 'release' for r in results)} sound pairs)", ""]
+             f"({sum(r[3].decision != 'release' for r in sound)} false holds of {len(sound)} sound pairs, "
+             f"{sum(r[3].decision == 'release' for r in defects)} missed defects of {len(defects)})", ""]
     by_config: dict[str, list] = {}
     for model, config, path, verdict in results:
-        entry = by_config.setdefault(config.name, [0, 0])
+        entry = by_config.setdefault(config.name, [0, 0, 0, 0])
+        expect = matrix.expect(model, config)
         entry[0] += 1
-        entry[1] += verdict.decision == model.expect
-    lines += ["| configuration | pairs | as expected |", "|---|---|---|"]
-    lines += [f"| {name} | {n} | {ok} |" for name, (n, ok) in by_config.items()] + [""]
+        entry[1] += verdict.decision == expect
+        entry[2] += expect == "release" and verdict.decision != "release"
+        entry[3] += expect != "release" and verdict.decision == "release"
+    lines += ["| configuration | pairs | as expected | false holds | missed defects |", "|---|---|---|---|---|"]
+    lines += [f"| {name} | {n} | {ok} | {fh} | {md} |" for name, (n, ok, fh, md) in by_config.items()] + [""]
     for model, config, path, verdict in wrong:
         reason = verdict.line.split(" - ", 1)[-1] if verdict.decision != "error" else verdict.line
-        lines.append(f"- **{model.name} / {config.name}** (expected {model.expect}, got {verdict.decision}): "
-                     f"`{path}`: {reason}")
+        lines.append(f"- **{model.name} / {config.name}** (expected {matrix.expect(model, config)}, got "
+                     f"{verdict.decision}): `{path}`: {reason}")
     return "\n".join(lines) + "\n"
 
 

@@ -61,6 +61,29 @@ def test_a_wall_opened_on_three_layers_leaks_there(sliced_box, tmp_path):
     assert {leak.layer for leak in rep.empty.leaks} <= set(range(39, 44))
 
 
+def test_a_wall_opened_in_a_file_without_markers_leaks_there(sliced_box, tmp_path):
+    # the same edit, then every comment dropped (Slic3r 1.3's default output has none): inside is
+    # what the closed runs of extrusion enclose (gatekeeper/gcode/markerless.py)
+    config, text = sliced_box
+    x0, y0, x1, y1 = defects.part_extent(text)
+    yc = (y0 + y1) / 2
+    edited = defects.remove_walls(text, range(40, 43), (x1 - 3.0, yc - 1.5, x1 + 1.0, yc + 1.5))
+    bare = "\n".join(line.split(";", 1)[0].rstrip() for line in edited.splitlines()) + "\n"
+    sound = _judge(tmp_path, f"{config}-bare", "\n".join(line.split(";", 1)[0].rstrip() for line in text.splitlines()) + "\n")
+    assert sound.verdict.decision == "release", sound.verdict.reasons
+    rep = _judge(tmp_path, f"{config}-bare-leak", bare)
+    assert rep.verdict.decision == "hold" and rep.empty.watertight is False
+    layer, x, y = _named(rep.verdict.reasons[0])
+    # without markers the layers are counted by z, not by the slicer's numbers: the named
+    # level's bottom is within one layer of the opened layers (40-42)
+    z = float(re.search(r"\(z ([\d.]+) mm\)", rep.verdict.reasons[0]).group(1))
+    h = defects.layer_top_z(text, 41) - defects.layer_top_z(text, 40)
+    assert defects.layer_top_z(text, 40) - 2 * h - 0.06 <= z <= defects.layer_top_z(text, 42) + 0.06, rep.verdict.reasons  # z is printed to 0.1 mm
+    # the opened layers close no run, so the leak is named from the inside air of a layer next
+    # to them, the infill pocket behind the wall: within 2 mm, not 1 (docs/gcode.md)
+    assert abs(x - x1) <= 2.0 and abs(y - yc) <= 1.5 + 2.0, (x, y, x1, yc)
+
+
 def test_four_dropped_layers_leave_the_part_above_in_mid_air(sliced_box, tmp_path):
     config, text = sliced_box
     x0, y0, x1, y1 = defects.part_extent(text)

@@ -57,8 +57,22 @@ def test_sliced_gcode_has_the_models_verdict(model, config, source):
         unavailable(reason)
     path = slicing.slice_model(model, config)
     verdict = slicing.analyze(path, profile=config.profile, supports=config.supports)
-    assert verdict.decision == model.expect, (
-        f"{model.name} sliced with {config.name} ({path}): expected {model.expect}, got {verdict.line}")
+    expect = MATRIX.expect(model, config)
+    assert verdict.decision == expect, (
+        f"{model.name} sliced with {config.name} ({path}): expected {expect}, got {verdict.line}")
+
+
+def _unsound():
+    for (name, config), resolution in MATRIX.unsound.items():
+        model = MATRIX.models[name]
+        yield pytest.param(model, resolution, id=f"{name}/{config}", marks=_marks(model, False))
+
+
+@pytest.mark.parametrize("model,resolution", list(_unsound()))
+def test_a_pair_skipped_as_unsound_has_its_mesh_held_at_those_settings(model, resolution, source):
+    """A model is sound for a configuration only if its mesh is released at the slicing settings."""
+    verdict = slicing.analyze(slicing.fitted_mesh(model), resolution=resolution)
+    assert verdict.decision == "hold", f"mesh {model.name} at {resolution}: {verdict.line}"
 
 
 def test_every_ci_pair_is_in_the_matrix():
