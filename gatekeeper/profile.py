@@ -39,7 +39,7 @@ PROFILES_ENV = "GATEKEEPER_PROFILES"  # an extra folder of profiles, searched fi
 # sliced; the user's CLI/config choice beats what the printer reports; the printer's own
 # report beats the catalogue profile; the generic profile fills what is left.
 _LEVELS = ("gcode", "cli", "printer", "profile", "default")
-_FIELDS = ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm", "nozzle_diameter_mm")
+_FIELDS = ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm", "nozzle_diameter_mm", "filament_diameter_mm")
 
 
 class PrinterProfile(BaseModel):
@@ -70,6 +70,9 @@ class PrinterProfile(BaseModel):
         Its firmware cancels labelled objects with M486 (docs/plates.md).
     printer_model : str or None
         The slicer's printer_model in the G-code config block, to recognise its jobs.
+    filament_diameter_mm : float or None
+        The filament the printer takes (1.75 or 2.85 mm): bead widths from E when the job's
+        G-code does not say (gatekeeper/gcode/beads.py).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -81,6 +84,7 @@ class PrinterProfile(BaseModel):
     layer_height_mm: float = Field(gt=0, le=5)
     xy_mm: float = Field(gt=0, le=5)
     nozzle_diameter_mm: float | None = Field(default=None, gt=0, le=5)
+    filament_diameter_mm: float | None = Field(default=None, gt=0, le=5)
     build_volume_mm: list[float] = Field(min_length=3, max_length=3)
     max_hotend_c: float | None = Field(default=None, gt=0, le=600)
     max_bed_c: float | None = Field(default=None, gt=0, le=300)
@@ -251,6 +255,9 @@ def gcode_level(settings: "GcodeSettings | None") -> dict:
         if "xy_mm" not in level:
             level["xy_mm"] = settings.nozzle_diameter_mm
             sources["xy_mm"] = f"{sources['nozzle_diameter_mm']} nozzle diameter"
+    if settings.filament_diameter_mm:
+        level["filament_diameter_mm"] = settings.filament_diameter_mm
+        sources["filament_diameter_mm"] = said.get("filament_diameter_mm", "filament diameter")
     level["sources"] = sources
     return level
 
@@ -288,7 +295,7 @@ def resolve_resolution(
 
     Notes
     -----
-    Precedence per slicing value (layer height, xy, overlap, nozzle): gcode > cli > printer >
+    Precedence per slicing value (layer height, xy, overlap, nozzle, filament): gcode > cli > printer >
     profile > default (the generic profile). The ``printer`` level is what the printer
     reports (`PrinterInfo.resolution_hints()`: its M115 area, its M862.1 nozzle). Machine
     limits (the build volume) come from cli, else printer and profile, never from the G-code:
@@ -325,7 +332,7 @@ def resolve_resolution(
                 return given[field], _origin(level, given, field, profile)
         return None, None
 
-    for field in ("layer_height_mm", "nozzle_diameter_mm"):
+    for field in ("layer_height_mm", "nozzle_diameter_mm", "filament_diameter_mm"):
         value, origin = pick(field)
         if value is not None:
             values[field] = _positive(value, field, origin)
@@ -394,6 +401,7 @@ def resolve_resolution(
             overlap_mm=values["overlap_mm"],
             build_volume_mm=values["build_volume_mm"],
             nozzle_diameter_mm=values.get("nozzle_diameter_mm"),
+            filament_diameter_mm=values.get("filament_diameter_mm"),
             profile=profile.name if profile is not None else None,
             source=summary,
             sources=sources,

@@ -73,6 +73,7 @@ class Resolution(_Model):
     overlap_mm: float = Field(gt=0, allow_inf_nan=False)
     build_volume_mm: list[float] | None = None  # [x, y, z] printable extent
     nozzle_diameter_mm: float | None = None  # the nozzle the job is for, when known
+    filament_diameter_mm: float | None = None  # the filament (G-code header/footer > profile), when known
     profile: str | None = None  # profile name when a profile was used
     source: str = "default"  # one-line summary of the origins
     sources: dict[str, str] = Field(default_factory=dict)

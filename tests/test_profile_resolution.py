@@ -170,3 +170,16 @@ def test_a_resolution_checks_its_own_overlap():
     for overlap in (0.2, 0.3, 0.0, float("nan")):
         with pytest.raises(ValidationError, match="overlap"):
             Resolution(layer_height_mm=0.2, xy_mm=0.4, overlap_mm=overlap)
+
+
+def test_filament_diameter_comes_from_the_gcode_else_the_profile_else_nowhere():
+    um2 = load_profile("ultimaker2")
+    r = resolve_resolution(profile=um2)
+    assert (r.filament_diameter_mm, r.sources["filament_diameter_mm"]) == (2.85, "profile ultimaker2")
+    r = resolve_resolution(profile=um2, gcode={"filament_diameter_mm": 1.75,
+                                               "sources": {"filament_diameter_mm": "; filament_diameter = 1.75"}})
+    assert (r.filament_diameter_mm, r.sources["filament_diameter_mm"]) == (1.75, "gcode (; filament_diameter = 1.75)")
+    assert resolve_resolution().filament_diameter_mm is None  # the generic printer: not known (1.75 with a note)
+    shipped = {name: load_profile(name).filament_diameter_mm for name in SHIPPED}
+    assert shipped["ultimaker2"] == 2.85 and shipped["prusa-mk3s"] == shipped["creality-ender3"] == 1.75
+    assert shipped["elegoo-mars3"] is None  # resin

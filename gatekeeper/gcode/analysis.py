@@ -107,7 +107,9 @@ def analyze_gcode(
     source = ToolpathSource.from_gcode(
         path, xy_mm=res.xy_mm, layer_height_mm=res.layer_height_mm,
         extrusion_width_mm=settings.extrusion_width_mm or settings.nozzle_diameter_mm,
-        on_block=checker.feed if checker is not None else None, parser=parser, settings=settings)
+        on_block=checker.feed if checker is not None else None, parser=parser, settings=settings,
+        filament=None if res.filament_diameter_mm is None else (res.filament_diameter_mm,
+                                                                res.sources.get("filament_diameter_mm", "")))
     check_results = checker.finish(parser) if checker is not None else []
     t_load = time.perf_counter() - t_start
 

@@ -46,21 +46,26 @@ class BeadWidths:
     notes: list[str] = field(default_factory=list)
 
     @classmethod
-    def of(cls, parser, settings: GcodeSettings, cell_mm: float) -> "BeadWidths":
-        """Read volumetric E and the filament diameter from the parsed file and its settings."""
-        raw = settings.raw
+    def of(cls, parser, settings: GcodeSettings, cell_mm: float,
+           filament: tuple[float, str] | None = None) -> "BeadWidths":
+        """Read volumetric E from the parsed file; the filament diameter is `filament`.
+
+        `filament` is (mm, origin) as gatekeeper.profile.resolve_resolution resolved it (the
+        file's header or footer, else the printer profile); None when nothing was resolved:
+        then the file's own value, else DEFAULT_FILAMENT_MM with a note.
+        """
         m200 = [c.param("D") for c in parser.commands if c.code == "M200"]
-        if any(d and d > 0 for d in m200) or raw.get("use_volumetric_e", "").strip() == "1" \
+        if any(d and d > 0 for d in m200) or settings.raw.get("use_volumetric_e", "").strip() == "1" \
                 or settings.ultigcode:
             return cls(1.0, cell_mm, ["E is volumetric (mm^3)"])
-        diameters = [float(x) for x in raw.get("filament_diameter", "").replace(";", ",").split(",")
-                     if x.strip().replace(".", "", 1).isdigit()]
-        notes = []
-        if diameters and diameters[0] > 0:
-            d = diameters[0]
+        if filament is None and settings.filament_diameter_mm:
+            filament = (settings.filament_diameter_mm, "gcode")
+        if filament is None:
+            d, notes = DEFAULT_FILAMENT_MM, [f"filament diameter stated neither in the file nor in the printer "
+                                             f"profile: {DEFAULT_FILAMENT_MM} mm assumed for bead widths"]
         else:
-            d = DEFAULT_FILAMENT_MM
-            notes.append(f"filament diameter not stated in the file: {d} mm assumed for bead widths")
+            d, origin = filament
+            notes = [] if origin.startswith("gcode") else [f"filament diameter {d:g} mm from {origin}"]
         return cls(math.pi * d * d / 4, cell_mm, notes)
 
     def widths(self, rows: np.ndarray, layer: np.ndarray, layers: PrintedLayers) -> np.ndarray:

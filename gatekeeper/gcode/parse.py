@@ -1005,6 +1005,8 @@ def read_settings(path: str | os.PathLike) -> "GcodeSettings":
         out["slicer"] = "cura"
     nozzle = _numbers(raw.get("nozzle_diameter", ""))
     put("nozzle_diameter_mm", nozzle[0] if nozzle else None, "nozzle_diameter")
+    filament = _numbers(raw.get("filament_diameter", ""))
+    put("filament_diameter_mm", filament[0] if filament and filament[0] > 0 else None, "filament_diameter")
     lh = _first_number(raw.get("layer_height", ""))
     if lh is not None and lh > 0:
         put("layer_height_mm", lh, "layer_height")

@@ -27,6 +27,7 @@ class GcodeSettings(BaseModel):
     layer_height_mm: float | None = None
     first_layer_height_mm: float | None = None
     nozzle_diameter_mm: float | None = None
+    filament_diameter_mm: float | None = None  # the first extruder's (PrusaSlicer, Slic3r: `; filament_diameter`)
     extrusion_width_mm: float | None = None  # the perimeter width when known
     external_perimeter_width_mm: float | None = None
     printer_model: str | None = None  # PrusaSlicer's printer_model ("MK4IS")

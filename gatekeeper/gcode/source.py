@@ -140,7 +140,7 @@ class ToolpathSource:
     def from_gcode(cls, path: str | os.PathLike, *, xy_mm: float, layer_height_mm: float,
                    extrusion_width_mm: float | None = None, settings: dict | None = None,
                    on_block: Callable[[GcodeParser, MoveBlock], None] | None = None,
-                   parser: GcodeParser | None = None) -> "ToolpathSource":
+                   parser: GcodeParser | None = None, filament: tuple[float, str] | None = None) -> "ToolpathSource":
         """One streaming pass over `path` -> ToolpathSource.
 
         Parameters
@@ -153,6 +153,8 @@ class ToolpathSource:
             r: points are sampled along segments at most min(r, xy) / 2 apart.
         on_block : callable(parser, block) or None
             Also called with every MoveBlock (the safety checks ride on the same pass).
+        filament : (mm, origin) or None
+            The resolved filament diameter (Resolution.filament_diameter_mm and its source).
 
         Raises
         ------
@@ -279,7 +281,7 @@ class ToolpathSource:
         stats.open_outer_loops = n_open
         if parser.summary.layer_markers:
             _walls_only(loops, layers, filler[1:])
-        beads = BeadWidths.of(parser, settings, xy_mm)
+        beads = BeadWidths.of(parser, settings, xy_mm, filament)
         stats.bead_notes = beads.notes
         part_rows = beads.resolve(part_rows, part_layer, layers)
         support_rows = beads.resolve(support_rows, support_layer, layers)
