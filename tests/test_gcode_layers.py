@@ -202,11 +202,19 @@ def test_bead_widths_from_the_extruded_volume(tmp_path):
     path.write_text("G1 X1 E1\n")
     parser = GcodeParser(path)
     list(parser.blocks())
-    three = BeadWidths.of(parser, GcodeSettings(raw={"filament_diameter": "3"}), 0.4)  # Slic3r's default
+    three = BeadWidths.of(parser, GcodeSettings(filament_diameter_mm=3.0), 0.4)  # Slic3r's default
     assert three.mm3_per_e == pytest.approx(math.pi * 2.25) and not three.notes
+    profiled = BeadWidths.of(parser, GcodeSettings(), 0.4, (2.85, "profile ultimaker2"))
+    assert profiled.mm3_per_e == pytest.approx(math.pi * 2.85 ** 2 / 4)
+    assert profiled.notes == ["filament diameter 2.85 mm from profile ultimaker2"]
     assumed = BeadWidths.of(parser, GcodeSettings(), 0.4)
     assert assumed.mm3_per_e == pytest.approx(math.pi * DEFAULT_FILAMENT_MM ** 2 / 4)
     assert "1.75 mm assumed" in assumed.notes[0]
+    path.write_text("G1 X1 E1\n; filament_diameter = 2.85,1.75\n")  # PrusaSlicer's footer: one per extruder
+    from gatekeeper.gcode.parse import read_settings
+
+    settings = read_settings(path)
+    assert (settings.filament_diameter_mm, settings.sources["filament_diameter_mm"]) == (2.85, "; filament_diameter = 2.85,1.75")
     # a 0.45 mm bead at 0.2 mm: E per mm = 0.45 * 0.2 / filament area
     pl = from_markers([0.2], [0.2])
     rows = np.zeros((2, 8))
