@@ -177,6 +177,26 @@ def test_points_only_keeps_the_distinct_corners(write):
     assert model.faces is None and sorted(map(tuple, model.vertices)) == sorted(map(tuple, CUBE_V))
 
 
+def test_points_only_inflates_a_gzipped_ascii_ply_to_its_vertex_rows_only(write):
+    """The faces are not read in points-only mode: a .ply.gz cut inside its faces still gives
+    every vertex (a blank line among them too), while the mesh load says the gzip is truncated."""
+    rng = np.random.default_rng(2)
+    pts = np.round(rng.uniform(-50, 50, (3000, 3)), 4)
+    faces = rng.integers(0, len(pts), (30000, 3))
+    text = _ply(pts, faces).decode()
+    head, body = text.split("end_header\n")
+    rows = body.splitlines()
+    rows.insert(10, "")
+    gz = gzip.compress((head + "end_header\n" + "\n".join(rows) + "\n").encode())
+    path = write("cut.ply.gz", gz[:len(gz) // 2])  # the vertex rows are the first ~15 %
+    with pytest.raises(ModelError, match="truncated gzip"):
+        load_model(path)
+    model = load_model(path, points_only=True)
+    np.testing.assert_array_equal(model.vertices, pts.astype(np.float64))
+    whole = load_model(write("whole.ply.gz", gz), points_only=True)
+    np.testing.assert_array_equal(whole.vertices, model.vertices)
+
+
 def test_ply_without_faces_is_a_point_cloud(write):
     pts = np.random.default_rng(1).uniform(0, 5, (50, 3))
     model = load_model(write("p.ply", _ply(pts, [], "binary_big_endian")))

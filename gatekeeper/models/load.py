@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import zlib
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -62,7 +63,9 @@ def load_model(
     scale_to_height_mm : float or None
         Scale uniformly so the z extent (after orientation) is this height.
     points_only : bool
-        Keep the vertices alone (faces None), as the paper analysed the raw dragon.
+        Keep the vertices alone (faces None), as the paper analysed the raw dragon. A
+        gzipped ASCII PLY is then inflated only as far as its vertex rows (the faces that
+        follow are neither read nor checked; the dragon's are 60 % of it).
     max_bytes : int or None
         Memory limit: the largest file (decompressed) that is read; default MAX_MODEL_BYTES.
 
@@ -102,8 +105,12 @@ def load_model(
         raise ModelError(f"cannot read the model: {detail}", path) from None
 
 
-def _read(path: Path, limit: int) -> tuple[bytes, bool]:
-    """The file's bytes, gunzipped when compressed, never more than `limit` bytes."""
+def _read(path: Path, limit: int, enough: Callable[[bytes], bool] | None = None) -> tuple[bytes, bool]:
+    """The file's bytes, gunzipped when compressed, never more than `limit` bytes.
+
+    `enough(chunk)`, when given, is told each inflated chunk in turn and may stop the
+    inflating early: True when the chunks so far hold all the caller needs.
+    """
     try:
         size = path.stat().st_size
     except FileNotFoundError:
@@ -120,15 +127,16 @@ def _read(path: Path, limit: int) -> tuple[bytes, bool]:
         if path.suffix.lower() == ".gz":
             raise ModelError("named .gz but not gzip-compressed")
         return data, False
-    return _gunzip(data, limit), True
+    return _gunzip(data, limit, enough), True
 
 
-def _gunzip(data: bytes, limit: int) -> bytes:
+def _gunzip(data: bytes, limit: int, enough: Callable[[bytes], bool] | None = None) -> bytes:
     """Inflate every gzip member of `data`, 16 MiB at a time, stopping at the bound (docs/security.md).
 
     The bound is the smaller of `limit` and GZIP_HONEST_RATIO times the compressed size (at
     least 1 MiB): honest model files compress far less than a gzip bomb does, so a bomb is
-    refused when it has inflated to that, never to the memory limit.
+    refused when it has inflated to that, never to the memory limit. With `enough`, inflating
+    stops (unchecked to the end) after the first step whose output makes it True.
     """
     compressed = len(data)
     bound = min(limit, max(GZIP_HONEST_RATIO * compressed, 1 << 20))
@@ -147,6 +155,8 @@ def _gunzip(data: bytes, limit: int) -> bytes:
             if total > bound:
                 raise ModelError(_bomb_message(total, compressed, bound, limit))
             pending = inflater.unconsumed_tail
+            if enough is not None and chunk and enough(chunk):
+                return b"".join(out)
             if not chunk and not pending:
                 break  # all input read, nothing more comes out: truncated
         if not inflater.eof:
@@ -163,12 +173,18 @@ def _bomb_message(total: int, compressed: int, bound: int, limit: int) -> str:
     return f"decompresses to more than the {limit / 2**20:.0f} MiB model size limit"
 
 
-def _kind(path: Path, data: bytes) -> str:
+def _suffix_kind(path: Path) -> str | None:
     name = path.name.lower()
     stem = name[:-3] if name.endswith(".gz") else name
-    kind = FORMAT_SUFFIXES.get(Path(stem).suffix)
+    return FORMAT_SUFFIXES.get(Path(stem).suffix)
+
+
+def _kind(path: Path, data: bytes) -> str:
+    kind = _suffix_kind(path)
     if kind is not None:
         return kind
+    name = path.name.lower()
+    stem = name[:-3] if name.endswith(".gz") else name
     head = data[:256].lstrip()
     if head.startswith(b"ply"):
         return "ply"
@@ -184,7 +200,12 @@ def _kind(path: Path, data: bytes) -> str:
 
 
 def _parse(path: Path, limit: int, points_only: bool) -> RawMesh:
-    data, _compressed = _read(path, limit)
+    enough = None
+    if points_only and _suffix_kind(path) == "ply":
+        from gatekeeper.models.formats.ply import VertexRows
+
+        enough = VertexRows()
+    data, _compressed = _read(path, limit, enough)
     if not data:
         raise ModelError("empty file")
     kind = _kind(path, data)

@@ -16,7 +16,7 @@ import numpy as np
 from gatekeeper.errors import ModelError
 from gatekeeper.models.formats.common import RawMesh, parse_table, tokens_per_line, triangulate_polygons
 
-__all__ = ["parse_ply"]
+__all__ = ["parse_ply", "VertexRows"]
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -137,6 +137,54 @@ def _wanted(element: _Element, points_only: bool) -> bool:
 
 
 # ---------------------------------------------------------------------------- ASCII
+
+
+class VertexRows:
+    """Told the inflated chunks of a file in turn: True once they hold every ASCII row up to
+    the vertex element's last, all that ``parse_ply(..., points_only=True)`` reads.
+
+    So a points-only load stops inflating there. False throughout for a binary PLY, a header
+    that is not ASCII PLY, or a vertex element that comes after the faces. O(bytes) in all.
+    """
+
+    def __init__(self) -> None:
+        self._chunks: list[bytes] = []
+        self._needed: int | None = None  # rows up to the vertex element's last; -1: never stop
+        self._newlines = 0
+
+    def __call__(self, chunk: bytes) -> bool:
+        self._chunks.append(chunk)
+        if self._needed is None:
+            head = b"".join(self._chunks)
+            end = head.find(b"end_header")
+            body = head.find(b"\n", end) + 1 if end >= 0 else 0
+            if body == 0:
+                self._needed = -1 if len(head) > 1 << 20 or not head.startswith(b"ply") else None
+                return False
+            self._needed = _rows_to_vertices(head[:end])
+            self._newlines = head.count(b"\n", body)
+            self._body = body
+        else:
+            self._newlines += chunk.count(b"\n")
+        if self._needed < 0 or self._newlines < self._needed:
+            return False
+        try:  # blank lines are not rows: check as the parser counts
+            _rows_end(b"".join(self._chunks), self._body, self._needed, "vertex")
+        except ModelError:
+            return False
+        return True
+
+
+def _rows_to_vertices(header: bytes) -> int:
+    """ASCII rows up to the vertex element's last, -1 when not an ASCII PLY header with vertices first."""
+    try:
+        fmt, elements = _parse_header(header)
+    except ModelError:
+        return -1
+    at = next(i for i, e in enumerate(elements) if e.name == "vertex")
+    if fmt != "ascii" or any(e.name == "face" for e in elements[:at]):
+        return -1
+    return sum(e.count for e in elements[:at + 1])
 
 
 _SCAN_BYTES = 1 << 22  # newline scans go 4 MiB at a time: no array of every line in the file
