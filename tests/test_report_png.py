@@ -101,3 +101,34 @@ def test_font_covers_the_caption_characters():
         assert glyph(ch).any(), ch
     assert (glyph("a") == glyph("A")).all()
     assert glyph("\u2603").any()  # unknown characters still draw (a box)
+
+
+def test_discs_drawn_in_chunks_are_the_discs_drawn_at_once(monkeypatch):
+    from gatekeeper.report import png
+
+    rng = np.random.default_rng(7)
+    n = 500  # overlapping discs and rings of a few radii, some off the image: later ones cover earlier
+    cx, cy, r = rng.uniform(-5, 105, n), rng.uniform(-5, 85, n), rng.choice([1.5, 2.5, 4.0], n)
+    colors = rng.integers(0, 255, (n, 3))
+    drawn = {}
+    for chunk in (n, 7):
+        monkeypatch.setattr(png, "_DISC_CHUNK", chunk)
+        img = np.zeros((80, 100, 3), dtype=np.uint8)
+        png._discs(img, cx, cy, r, colors)
+        png._discs(img, cx[::3], cy[::3], r[::3] + 1, (9, 9, 9), ring=1.0)
+        drawn[chunk] = img
+    assert drawn[7].any() and np.array_equal(drawn[7], drawn[n])
+
+
+def test_graph_columns_read_from_the_tables_are_those_of_the_networkx_graphs():
+    from gatekeeper.report.layout import graph_columns, table_columns
+    from gatekeeper.samples import island_block, leaky_box
+
+    # holes with their sizes (persistence), a leaky shell, islands of a point cloud
+    for outcome in (mesh_outcome(washer_mesh(), persistence=True), mesh_outcome(leaky_box()),
+                    cloud_outcome(island_block(), count=8000)):
+        topology = outcome.topology
+        span = topology.grid.nx * topology.grid.xy_mm
+        for table, graph in ((topology.filled_table, topology.filled_graph), (topology.solid_table, topology.solid_graph)):
+            assert len(table_columns(table, span_mm=span)["layer"]) == graph.number_of_nodes() > 0
+            assert table_columns(table, span_mm=span) == graph_columns(graph, kind="filled", span_mm=span)

@@ -28,7 +28,7 @@ import numpy as np
 
 from gatekeeper.report.json import write_atomic
 from gatekeeper.report.plate import objects_html
-from gatekeeper.report.layout import graph_columns
+from gatekeeper.report.layout import filled_columns, graph_columns
 from gatekeeper.report.points import quantise, sample_points, tag_points
 from gatekeeper.report.slices import choose_layers, encode_view, worst_layer
 from gatekeeper.report.pair_section import pair_section
@@ -93,8 +93,8 @@ def report_data(outcome, *, max_slices: int = MAX_SLICES, max_side: int = MAX_SL
     span = grid.nx * grid.xy_mm
     data["grid"] = {"x0": grid.x0, "y0": grid.y0, "z0": grid.z0, "xy": grid.xy_mm, "dz": grid.layer_height_mm,
                     "nx": grid.nx, "ny": grid.ny, "layers": grid.n_layers}
-    data["filled"] = graph_columns(topology.filled_graph, kind="filled", span_mm=span)
-    data["solid"] = graph_columns(topology.solid_graph, kind="filled", span_mm=span)
+    data["filled"] = filled_columns(topology, "filled", span_mm=span)
+    data["solid"] = filled_columns(topology, "solid", span_mm=span)
     merged = _empty_merged(report)
     empty = topology.empty_region_graph() if merged else topology.empty_graph
     data["empty"] = graph_columns(empty, kind="empty", span_mm=span)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["graph_columns", "node_key", "spread"]
+__all__ = ["graph_columns", "table_columns", "filled_columns", "node_key", "spread"]
 
 
 def node_key(layer: int, index: int) -> str:
@@ -109,6 +109,55 @@ def graph_columns(graph, *, kind: str, span_mm: float) -> dict:
     edges = np.array([(position[a], position[b]) for a, b in graph.edges], dtype=np.int64).reshape(-1, 2)
     columns["edges"] = np.sort(edges, axis=1).ravel().tolist()
     return columns
+
+
+def filled_columns(topology, view: str, *, span_mm: float) -> dict:
+    """The columns of `topology`'s "filled" or "solid" graph: from its MapperGraph when it has one."""
+    table = getattr(topology, f"{view}_table", None)
+    if table is None:
+        return graph_columns(getattr(topology, f"{view}_graph"), kind="filled", span_mm=span_mm)
+    return table_columns(table, span_mm=span_mm)
+
+
+def table_columns(table, *, span_mm: float) -> dict:
+    """``graph_columns(table.to_networkx(), kind="filled", span_mm=span_mm)``, read from the columns.
+
+    Parameters
+    ----------
+    table : MapperGraph
+        TopologyResult.filled_table or solid_table.
+
+    Notes
+    -----
+    O(n log n + m), no Python object per node: the raw resin dragon's 538,157 nodes as networkx
+    graphs (filled and solid) took 1.45 GB. Edges come in networkx's order (each node's edges to
+    the layer above, node by node), so the columns are the same numbers in the same order.
+    """
+    layers = table.layers
+    counts = np.array([nodes.n for nodes in layers], dtype=np.int64)
+    n = int(counts.sum())
+    base = np.concatenate([[0], np.cumsum(counts)[:-1]])  # (L,) position of node (i, 0)
+
+    def column(name: str, shape: tuple, dtype) -> np.ndarray:
+        parts = [np.asarray(getattr(nodes, name), dtype=dtype).reshape(-1, *shape) for nodes in layers]
+        return np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
+
+    layer = np.repeat(np.array([nodes.layer for nodes in layers], dtype=np.int64), counts)
+    index = np.arange(n) - np.repeat(base, counts)
+    per_layer = np.bincount(layer).max() if n else 1
+    gap = min(0.05 * span_mm, 2.0 * span_mm / max(per_layer, 1)) if span_mm > 0 else 1.0
+    sizes = [s for nodes in layers for s in (nodes.hole_sizes if nodes.hole_sizes is not None else [None] * nodes.n)]
+    pairs = [base[[i - 1, i]] + e[np.argsort(e[:, 0], kind="stable")]
+             for i, e in enumerate(table.edges) if i > 0 and len(e)]
+    return {
+        "layer": layer.tolist(), "index": index.tolist(), "cells": column("cells", (), np.int64).tolist(),
+        "x": np.round(spread(layer, column("centroid_mm", (2,), np.float64)[:, 0], gap), 3).tolist(),
+        "holes": column("holes", (), np.int64).tolist(),
+        "island": np.concatenate(table.islands() or [np.zeros(0, bool)]).astype(np.int64).tolist(),
+        "bbox": np.round(column("bbox_mm", (4,), np.float64), 3).ravel().tolist(),
+        "hole_area": [_hole_areas(s) for s in sizes],
+        "edges": np.sort(np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64), axis=1).ravel().tolist(),
+    }
 
 
 def _hole_areas(hole_sizes) -> list[float] | None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from gatekeeper.report.font import GLYPH_H, text_mask
 from gatekeeper.report.json import write_atomic
-from gatekeeper.report.layout import graph_columns
+from gatekeeper.report.layout import filled_columns
 from gatekeeper.report.slices import AIR_INTERIOR, AIR_LEAKING, AIR_VOID, HOLE_BIT, LEAK_BIT, cell_classes, \
     reduce_blocks, worst_layer
 
@@ -64,6 +64,9 @@ def _text(img: np.ndarray, x: int, y: int, text: str, color, scale: int = 1, max
         img[y:y + h, x:x + w][mask[:h, :w]] = color
 
 
+_DISC_CHUNK = 16_384  # discs drawn per broadcast
+
+
 def _discs(img: np.ndarray, cx, cy, r, colors, ring: float | None = None) -> None:
     """Fill discs (or rings of width `ring`) centred at (cx[k], cy[k]) pixels, all at once.
 
@@ -76,24 +79,33 @@ def _discs(img: np.ndarray, cx, cy, r, colors, ring: float | None = None) -> Non
 
     Notes
     -----
-    Discs are grouped by their integer bounding radius; each group is one broadcast over its
-    (n_g, (2R + 2)^2) pixel offsets. O(sum of r^2), no Python loop per disc.
+    Discs are grouped by their integer bounding radius; each group is a broadcast over its
+    (n_g, (2R + 2)^2) pixel offsets, _DISC_CHUNK discs at a time. O(sum of r^2), no Python loop
+    per disc.
     """
     cx, cy, r = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (cx, cy, r))
     colors = np.broadcast_to(np.asarray(colors, dtype=np.uint8), (len(cx), 3))
-    h, w = img.shape[:2]
     bound = np.ceil(r).astype(np.int64) + 1  # (n,)
     for R in np.unique(bound):
-        members = np.flatnonzero(bound == R)
+        group = np.flatnonzero(bound == R)
         oy, ox = np.mgrid[-R:R + 1, -R:R + 1]
-        xx = np.floor(cx[members])[:, None].astype(np.int64) + ox.ravel()[None, :]  # (n_g, k)
-        yy = np.floor(cy[members])[:, None].astype(np.int64) + oy.ravel()[None, :]
-        d = np.hypot(xx + 0.5 - cx[members][:, None], yy + 0.5 - cy[members][:, None])
-        rr = r[members][:, None]
-        mask = d <= rr if ring is None else (d <= rr) & (d > rr - ring)
-        mask &= (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
-        which = np.broadcast_to(np.arange(len(members))[:, None], mask.shape)[mask]
-        img[yy[mask], xx[mask]] = colors[members][which]
+        # A chunk of discs at a time, in order: 538,157 nodes (a resin point cloud) as one
+        # broadcast were 1.5 GB of temporaries.
+        for start in range(0, len(group), _DISC_CHUNK):
+            _fill(img, group[start:start + _DISC_CHUNK], cx, cy, r, colors, ring, ox, oy)
+
+
+def _fill(img: np.ndarray, members: np.ndarray, cx, cy, r, colors, ring, ox, oy) -> None:
+    """The discs `members` (of one bounding radius, offsets ox, oy) drawn in one broadcast."""
+    h, w = img.shape[:2]
+    xx = np.floor(cx[members])[:, None].astype(np.int64) + ox.ravel()[None, :]  # (n_g, k)
+    yy = np.floor(cy[members])[:, None].astype(np.int64) + oy.ravel()[None, :]
+    d = np.hypot(xx + 0.5 - cx[members][:, None], yy + 0.5 - cy[members][:, None])
+    rr = r[members][:, None]
+    mask = d <= rr if ring is None else (d <= rr) & (d > rr - ring)
+    mask &= (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
+    which = np.broadcast_to(np.arange(len(members))[:, None], mask.shape)[mask]
+    img[yy[mask], xx[mask]] = colors[members][which]
 
 
 def _disc(img: np.ndarray, cx: float, cy: float, r: float, color, ring: float | None = None) -> None:
@@ -216,9 +228,8 @@ def render_png(outcome) -> np.ndarray:
     grid = topology.grid
     top = 92
     half = WIDTH // 2
-    graph = topology.solid_graph if report.solid is not None else topology.filled_graph
     _text(img, 12, top - 14, f"FILLED SPACE: {report.layers} layers, z up", (91, 101, 112), scale=1)
-    columns = graph_columns(graph, kind="filled", span_mm=grid.nx * grid.xy_mm)
+    columns = filled_columns(topology, "solid" if report.solid is not None else "filled", span_mm=grid.nx * grid.xy_mm)
     _draw_graph(img, (10, top, half - 10, HEIGHT - 10), columns, grid)
     layer = worst_layer(report, grid.n_layers)
     view = topology.layer_view(layer)
