@@ -14,6 +14,8 @@ import numpy as np
 
 __all__ = ["Placement", "Window", "GcodeFootprint", "ModelFootprint", "iou"]
 
+_EIGHT = np.ones((3, 3), dtype=bool)
+
 
 @dataclass(frozen=True)
 class Placement:
@@ -149,6 +151,18 @@ class ModelFootprint:
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Intersection over union of two masks of one shape; None when both are empty."""
-    union = int(np.count_nonzero(a | b))
-    return None if union == 0 else int(np.count_nonzero(a & b)) / union
+    """Intersection over union of two masks of one shape, within one cell; None when both are empty.
+
+    A cell of either mask counts as shared when the other has a cell at most one cell away (8
+    neighbours): the two rasters are each uncertain by a cell at every edge (beads fill every
+    cell they touch, a mesh only the cells whose centre it holds), which on walls a bead or two
+    wide is most of the wall (docs/pairs.md). Shared = the mean of the two matched counts.
+    """
+    from scipy import ndimage
+
+    na, nb = int(np.count_nonzero(a)), int(np.count_nonzero(b))
+    if na + nb == 0:
+        return None
+    near_a, near_b = ndimage.binary_dilation(a, _EIGHT), ndimage.binary_dilation(b, _EIGHT)
+    shared = 0.5 * (np.count_nonzero(a & near_b) + np.count_nonzero(b & near_a))
+    return float(shared / (na + nb - shared))

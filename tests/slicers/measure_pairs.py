@@ -4,7 +4,7 @@ against the other models' G-codes of the same configuration (docs/pairs.md quote
     python tests/slicers/measure_pairs.py [--config C ...] [--others N]
 
 For each pair it prints the copies found, their turn, scale, the median and lowest per-layer
-intersection over union, and the share of layers at or above 0.3, 0.5 and 0.7; then, per
+intersection over union, and the share of layers at or above each of THRESHOLDS; then, per
 threshold, the lowest share among matched pairs and the highest among mismatched ones.
 """
 
@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import slicing  # noqa: E402
 
-THRESHOLDS = (0.3, 0.5, 0.7)
+THRESHOLDS = (0.5, 0.7, 0.8, 0.9, 0.95)
 TWINS = {"20mmbox-crlf": "20mmbox", "20mmbox-cr": "20mmbox"}  # one box in two line-ending encodings
 
 

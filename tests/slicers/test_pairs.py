@@ -170,3 +170,29 @@ def test_a_part_of_another_model_on_the_plate_is_named_where_it_is(tmp_path):
     said = [w for w in rep.verdict.warnings if w.startswith(f"model vs G-code: the G-code has a part at x {x:.1f}, y {y:.1f}")]
     assert said and said[0].endswith("that the model does not: supports, or another model?"), rep.verdict.warnings
     assert rep.verdict.decision == "release"  # what it prints is sound; the warning says what to look at
+
+
+def test_a_watched_queue_prints_the_gcode_of_a_sound_pair_and_holds_a_mismatched_one(tmp_path):
+    from test_daemon_helpers import (DaemonThread, assert_streamed_exactly_once, drop, gcode_commands, make_config,
+                                     new_sim, queue_jobs, wait_for)
+
+    mesh, gcode = _sliced("bracket", "prusa-defaults")  # the code-made bracket, real PrusaSlicer G-code
+    _, other = _sliced("island", "prusa-defaults")
+    printer, port = new_sim()
+    root = tmp_path / "queue"
+    config = make_config(root, port, resolution={"layer_height_mm": None, "xy_mm": None})  # the defaults
+    with DaemonThread(config):
+        drop(root, "wrong.stl", mesh.read_bytes())
+        drop(root, "wrong.gcode", other.read_bytes())
+        drop(root, "part.stl", mesh.read_bytes())
+        commands = gcode_commands(drop(root, "part.gcode", gcode.read_bytes()))
+        jobs = wait_for(lambda: (lambda js: js if {j.name: j.state for j in js} == {"part": "awaiting_clear", "wrong": "held"}
+                                 else None)(queue_jobs(root)), timeout_s=300, what="the sound pair printed, the other held")
+    part, wrong = sorted(jobs, key=lambda j: j.name)
+    assert {f.role for f in part.files} == {"model", "gcode"} and part.decision == "release"
+    report = json.loads((root / part.reports["json"]).read_text())
+    assert report["model"]["format"] == "gcode" and report["paired_model"]["verdict"]["decision"] == "release"
+    assert report["cross_check"]["status"] == "compared" and len(report["cross_check"]["copies"]) == 1
+    assert any(r.startswith("same model: not this model: ") for r in wrong.reasons), wrong.reasons
+    assert_streamed_exactly_once(printer.executed, commands)  # only the pair's G-code reached the printer
+    assert [c for c in printer.executed if c.startswith("M117 Held")] == ["M117 Held: wrong"]
