@@ -183,8 +183,8 @@ class SameModelSpec(_Spec, _Unmeasurable):
     """A pair's G-code is of its model: enough layers' footprints overlap the aligned model's."""
 
     check: Literal["same_model"]
-    min_iou: float = Field(0.5, gt=0, le=1)  # a layer overlaps when its intersection over union reaches this
-    min_share: float = Field(0.5, gt=0, le=1)  # ... and this share of the G-code's layers must overlap
+    min_iou: float = Field(gt=0, le=1)  # a layer overlaps when its intersection over union reaches this
+    min_share: float = Field(gt=0, le=1)  # ... and this share of the G-code's layers must overlap
 
 
 CHECKS: dict[str, type[_Spec]] = {

@@ -42,7 +42,7 @@ def _pair(*ious: list[float]) -> CrossCheckReport:
 
 def _same_model(tmp_path, report, text: str = ""):
     path = tmp_path / "r.toml"
-    path.write_text('[[rule]]\nname = "same model"\ncheck = "same_model"\n' + text)
+    path.write_text('[[rule]]\nname = "same model"\ncheck = "same_model"\n' + (text or "min_iou = 0.5\nmin_share = 0.5\n"))
     result = evaluate(report, load_rule_file(path)).rules[0]
     return result
 
@@ -55,7 +55,8 @@ def test_the_same_model_rule_counts_the_layers_that_overlap(tmp_path):
     assert not failed.passed and failed.measured == 0.4 and failed.check == "same_model"
     assert failed.sentence.startswith("not this model: the G-code's footprint overlaps the model") \
         and "on 4 of 10 layers" in failed.sentence
-    assert not _same_model(tmp_path, good, "min_iou = 0.95\n").passed
+    assert not _same_model(tmp_path, good, "min_iou = 0.95\nmin_share = 0.5\n").passed
+    assert not _same_model(tmp_path, good, "min_iou = 0.5\nmin_share = 0.9\n").passed
     alone = _same_model(tmp_path, _report())
     assert alone.passed and alone.measured is None  # a job that is not a pair: nothing to compare
     unaligned = _same_model(tmp_path, _report().model_copy(update={"cross_check": CrossCheckReport(

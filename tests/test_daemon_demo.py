@@ -23,4 +23,6 @@ def test_demo_judges_the_three_samples_and_writes_their_reports(tmp_path):
         assert (tmp_path / "queue" / job.reports["json"]).is_file()
         assert f"{job.id}  " in out and job.reasons[0] in out if job.reasons else True
     assert out.count("HELD") == 2 and "RELEASED (printed; awaiting a clear bed)" in out
-    assert "LCD messages: 'Held: leaky', 'Held: island'" in out
+    # two analyses run at once: the holds' notices come in the order the analyses end
+    assert any(f"LCD messages: {order}" in out for order in ("'Held: leaky', 'Held: island'",
+                                                             "'Held: island', 'Held: leaky'")), out

@@ -151,15 +151,18 @@ class ModelFootprint:
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Intersection over union of two masks of one shape, within one cell; None when both are empty.
+    """Intersection over union of two footprints' outlines, within one cell; None when both are empty.
 
-    A cell of either mask counts as shared when the other has a cell at most one cell away (8
-    neighbours): the two rasters are each uncertain by a cell at every edge (beads fill every
-    cell they touch, a mesh only the cells whose centre it holds), which on walls a bead or two
-    wide is most of the wall (docs/pairs.md). Shared = the mean of the two matched counts.
+    Outlines: each mask with the air it encloses in the layer filled (holes are compared apart,
+    as components and holes; a vase-mode wall then covers what its model covers). Within one
+    cell: a cell of either counts as shared when the other has a cell at most one cell away (8
+    neighbours), since both rasters are uncertain by a cell at every edge (beads fill every cell
+    they touch, a mesh only the cells whose centre it holds); shared is the mean of the two
+    matched counts (docs/pairs.md).
     """
     from scipy import ndimage
 
+    a, b = ndimage.binary_fill_holes(a), ndimage.binary_fill_holes(b)
     na, nb = int(np.count_nonzero(a)), int(np.count_nonzero(b))
     if na + nb == 0:
         return None
