@@ -142,8 +142,11 @@ def distinct_copy(source: Path, target: Path, k: int) -> None:
     target.write_bytes(data)
 
 
-def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int]]:
-    """Seconds for `count` corpus copies through a daemon judging `at_once` jobs at a time, and the final states."""
+def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int], tuple[float, float]]:
+    """Seconds for `count` corpus copies through a daemon judging `at_once` jobs at a time, the
+    final states, and the CPU seconds of the daemon's own process and of its (ended) workers."""
+    import resource
+
     from gatekeeper.config import AnalysisSettings, DaemonConfig, PrinterSettings, WatchSettings
     from gatekeeper.daemon.queue import Queue
     from gatekeeper.daemon.service import Daemon
@@ -157,16 +160,19 @@ def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[flo
     _printer, port = _sim()
     config = DaemonConfig(queue=root, printer=PrinterSettings(port=port), watch=WatchSettings(settle_s=0.0),
                           analysis=AnalysisSettings(jobs=at_once))  # otherwise the defaults users have
+    cpu = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     start = time.perf_counter()
     Daemon(config, once=True).run()
     seconds = time.perf_counter() - start
+    used = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    main_cpu, workers_cpu = ((u.ru_utime + u.ru_stime) - (c.ru_utime + c.ru_stime) for u, c in zip(used, cpu))
     jobs = Queue(root, create=False).jobs()
     assert len(jobs) == count, f"{len(jobs)} jobs from {count} files: some merged or were lost"
     _same_verdict_for_every_copy(jobs, len(files))
     states: dict[str, int] = {}
     for job in jobs:
         states[job.state] = states.get(job.state, 0) + 1
-    return seconds, states
+    return seconds, states, (main_cpu, workers_cpu)
 
 
 def _same_verdict_for_every_copy(jobs, sources: int) -> None:
@@ -243,10 +249,11 @@ def main(argv: list[str] | None = None) -> int:
 def print_queue(work: Path, corpus: Path, count: int) -> None:
     rates, before = {}, _loadavg()
     for at_once in (1, 2):
-        seconds, states = bench_queue(work, corpus, count, at_once)
+        seconds, states, (main_cpu, workers_cpu) = bench_queue(work, corpus, count, at_once)
         rates[at_once] = count / seconds
         shown = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
-        print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {rates[at_once]:.2f} jobs/s ({shown})")
+        print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {rates[at_once]:.2f} jobs/s ({shown}); "
+              f"CPU: daemon process {main_cpu:.1f} s, workers {workers_cpu:.1f} s")
     print(f"queue   2 at once / 1 at once: {rates[2] / rates[1]:.2f}x (/proc/loadavg before {before}, after {_loadavg()}; "
           f"{os.cpu_count()} cores)")
 

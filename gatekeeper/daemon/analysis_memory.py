@@ -101,6 +101,8 @@ def _mesh_facts(path: Path, up: str) -> tuple[float, tuple[float, float] | None]
     name = path.name.lower()
     suffix = Path(name.removesuffix(".gz")).suffix
     size = _inflated_bytes(path)
+    if size == 0:  # held at once as empty
+        return 0.0, (0.0, 0.0)
     if name.endswith(".gz"):
         return size / BYTES_PER_FACE.get(suffix, 50.0), None
     binary = _binary_stl(path, size) if suffix == ".stl" else None
