@@ -142,9 +142,10 @@ def distinct_copy(source: Path, target: Path, k: int) -> None:
     target.write_bytes(data)
 
 
-def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int], tuple[float, float]]:
+def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int], tuple]:
     """Seconds for `count` corpus copies through a daemon judging `at_once` jobs at a time, the
-    final states, and the CPU seconds of the daemon's own process and of its (ended) workers."""
+    final states, and (CPU seconds of the daemon's own process, of its ended workers, the mean
+    number of analyses running)."""
     import resource
 
     from gatekeeper.config import AnalysisSettings, DaemonConfig, PrinterSettings, WatchSettings
@@ -166,13 +167,27 @@ def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[flo
     seconds = time.perf_counter() - start
     used = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     main_cpu, workers_cpu = ((u.ru_utime + u.ru_stime) - (c.ru_utime + c.ru_stime) for u, c in zip(used, cpu))
-    jobs = Queue(root, create=False).jobs()
+    jobs = Queue(root, create=False).jobs(transitions=True)
     assert len(jobs) == count, f"{len(jobs)} jobs from {count} files: some merged or were lost"
     _same_verdict_for_every_copy(jobs, len(files))
     states: dict[str, int] = {}
     for job in jobs:
         states[job.state] = states.get(job.state, 0) + 1
-    return seconds, states, (main_cpu, workers_cpu)
+    return seconds, states, (main_cpu, workers_cpu, _mean_running(jobs))
+
+
+def _mean_running(jobs) -> float:
+    """Analyses running at once, averaged over the time from the first start to the last end (journal times)."""
+    spans = []
+    for job in jobs:
+        moves = job.transitions
+        for k, t in enumerate(moves):
+            if t.to_state == "analysing" and k + 1 < len(moves):
+                spans.append((t.at, moves[k + 1].at))
+    if not spans:
+        return 0.0
+    busy = sum(end - start for start, end in spans)
+    return busy / (max(e for _, e in spans) - min(s for s, _ in spans))
 
 
 def _same_verdict_for_every_copy(jobs, sources: int) -> None:
@@ -249,11 +264,11 @@ def main(argv: list[str] | None = None) -> int:
 def print_queue(work: Path, corpus: Path, count: int) -> None:
     rates, before = {}, _loadavg()
     for at_once in (1, 2):
-        seconds, states, (main_cpu, workers_cpu) = bench_queue(work, corpus, count, at_once)
+        seconds, states, (main_cpu, workers_cpu, running) = bench_queue(work, corpus, count, at_once)
         rates[at_once] = count / seconds
         shown = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
         print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {rates[at_once]:.2f} jobs/s ({shown}); "
-              f"CPU: daemon process {main_cpu:.1f} s, workers {workers_cpu:.1f} s")
+              f"CPU: daemon process {main_cpu:.1f} s, workers {workers_cpu:.1f} s; analyses running: {running:.2f} on average")
     print(f"queue   2 at once / 1 at once: {rates[2] / rates[1]:.2f}x (/proc/loadavg before {before}, after {_loadavg()}; "
           f"{os.cpu_count()} cores)")
 
