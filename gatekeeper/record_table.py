@@ -30,7 +30,11 @@ __all__ = ["RecordTable", "write_json"]
 
 _STREAMED: ContextVar["_Streamed | None"] = ContextVar("record_tables_streamed", default=None)
 _CHUNK_ROWS = 4096  # records serialised at once by write_json
-_INLINE_ROWS = 65_536  # write_json dumps this many rows of small tables with the model (as fast as to_json)
+# write_json dumps this many rows of small tables with the model, at to_json's speed: the dragon's
+# vertices at 0.2 / 0.4 mm have 121k rows (tables of both views), the raw resin dragon 1.78 M. Each
+# inline row costs ~0.6 kB of peak (the text thrice: pydantic's, Python's, encoded): 2^18 rows
+# took that job's peak from 279 to 430 MiB.
+_INLINE_ROWS = 1 << 17
 
 
 class RecordTable(Sequence):
@@ -201,6 +205,9 @@ def write_json(model: BaseModel, out: BinaryIO, *, indent: int | None = None, by
         _STREAMED.reset(token)
     inf_nan = model.model_config.get("ser_json_inf_nan", "null")
     tables, at = streamed.tables, 0
+    if not tables:  # all inline: the text is to_json's
+        out.write(text.encode())
+        return
     for marker in re.finditer(f'"{streamed.nonce}:(\\d+)"', text):
         out.write(text[at:marker.start()].encode())
         at = marker.end()

@@ -110,16 +110,16 @@ def test_written_json_is_the_dumped_json_byte_for_byte(monkeypatch, indent, inli
 
 
 def test_a_big_table_is_written_in_chunks_not_as_one_string(monkeypatch):
-    """The raw resin dragon has 350,910 islands, 5x the rows write_json dumps inline and 85 chunks;
-    here at a tenth of the scale (rows, inline rows, chunk), written under tracemalloc, it holds a
-    chunk at a time, not the whole text (which dumping it at once must hold)."""
+    """The raw resin dragon's tables hold 1.78 M rows, 14x the rows write_json dumps inline; here
+    35,000 islands against constants cut to scale (8x the inline rows, 85 chunks), written under
+    tracemalloc: it holds a chunk at a time, not the whole text (which dumping it at once must hold)."""
     import io
     import tracemalloc
 
     from gatekeeper import record_table
 
-    monkeypatch.setattr(record_table, "_INLINE_ROWS", record_table._INLINE_ROWS // 10)
-    monkeypatch.setattr(record_table, "_CHUNK_ROWS", record_table._CHUNK_ROWS // 10)
+    monkeypatch.setattr(record_table, "_INLINE_ROWS", 4096)
+    monkeypatch.setattr(record_table, "_CHUNK_ROWS", 410)
     summary = GraphSummary(nodes=0, edges=0, bodies=0, cycles=0, holes=0, islands=35_000,
                            island_nodes=_islands(35_000), max_components_per_layer=0)
     size = len(summary.model_dump_json(indent=2))
