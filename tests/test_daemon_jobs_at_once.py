@@ -108,12 +108,15 @@ def test_a_2_gb_pi_runs_small_jobs_side_by_side_but_one_resin_job_at_a_time(tmp_
     part = _box_stl(tmp_path / "part.stl", (120, 80, 40))
     fdm = estimate_mb(_request(part, cli_resolution={"layer_height_mm": 0.2, "xy_mm": 0.4}))
     resin = estimate_mb(_request(part, cli_resolution={"layer_height_mm": 0.05, "xy_mm": 0.05}))
-    starting = BASE_MB  # what a worker holds before its analysis grows
-    assert analysis_pool.room_for(fdm, [(fdm, starting)] * 3, 0.0, 1500.0)
-    assert resin > 1500.0  # alone it still runs (as one worker always did); nothing starts beside it
-    assert not analysis_pool.room_for(resin, [(resin, starting)], 0.0, 1500.0)
-    assert not analysis_pool.room_for(fdm, [(resin, starting)], 0.0, 1500.0)
-    assert analysis_pool.room_for(fdm, [(resin, resin)], 0.0, 1500.0 + fdm)  # once it holds all it will
+    def side_by_side(estimate):  # how many start one after the other, each worker just started
+        n = 1  # the first always starts (alone, as one worker always did)
+        while n < 8 and analysis_pool.room_for(estimate, [(estimate, BASE_MB)] * n, 0.0, 1500.0):
+            n += 1
+        return n
+
+    assert side_by_side(fdm) >= 4 and side_by_side(resin) < 4
+    assert not analysis_pool.room_for(resin, [(resin, BASE_MB)] * side_by_side(resin), 0.0, 1500.0)
+    assert analysis_pool.room_for(resin, [(resin, resin)], 0.0, 1500.0 + resin)  # once the first holds all it will
 
 
 def test_mem_available_is_read_from_meminfo(tmp_path):

@@ -18,9 +18,9 @@ __all__ = ["estimate_mb", "mem_available_mb", "proc_kb_field", "JobSize", "job_s
 # Fitted above the peak RSS of a fresh worker judging each corpus file and 15 real slicer
 # G-code files with its reports, at 0.2/0.4 and 0.05/0.05 mm (docs/daemon.md, "How much memory").
 BASE_MB = 95.0  # a worker process with the analysis imported, before its first job (measured 90-91)
-BATCH_MB = 210.0  # per process of an analysis: the sampling batches and reports of a job (measured up to 209)
+BATCH_MB = 220.0  # per process of an analysis: the sampling batches and reports of a job (measured up to 221)
 MB_PER_MILLION_FACES = 450.0  # the mesh as loaded, with its sorted copies (measured 430 at 100k faces)
-MB_PER_MILLION_CELLS = 600.0  # per process: one layer's grid and the layer below (measured 505-580)
+MB_PER_MILLION_CELLS = 100.0  # per process: one layer's grids and the layer below (measured 60-70 since b78a3a2)
 MB_PER_GCODE_MB = 6.0  # the parsed moves of a G-code file, per MB of file (measured 6.2 at 18 MB)
 # Bytes of file per triangle, the corpus's smallest of each format rounded down (so triangles are over-counted)
 BYTES_PER_FACE = {".stl": 160.0, ".obj": 35.0, ".off": 24.0, ".ply": 24.0, ".3mf": 8.0}
