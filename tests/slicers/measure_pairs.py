@@ -2,6 +2,7 @@
 against the other models' G-codes of the same configuration (docs/pairs.md quotes the output).
 
     python tests/slicers/measure_pairs.py [--config C ...] [--others N]
+    python tests/slicers/measure_pairs.py --timing       # CPU of a pair against its G-code alone
 
 For each pair it prints the copies found, their turn, scale, the median and lowest per-layer
 intersection over union, and the share of layers at or above each of THRESHOLDS; then, per
@@ -40,8 +41,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", action="append", default=[])
     ap.add_argument("--others", type=int, default=99, help="mismatched G-codes per model (default all)")
+    ap.add_argument("--timing", action="store_true", help="CPU seconds of a pair vs its G-code alone, best of 3")
     args = ap.parse_args(argv)
     matrix = slicing.load_matrix()
+    if args.timing:
+        return _timing(matrix, judge_job, JudgeOptions)
     configs = args.config or list(matrix.configs)
     matched, mismatched = [], []
     for name in configs:
@@ -72,6 +76,24 @@ def main(argv=None) -> int:
         hi = max((w[t] for w in mismatched), default=float("nan"))
         print(f"IoU >= {t}: matched pairs' lowest share of layers {lo:.2f} ({len(matched)} pairs); "
               f"mismatched pairs' highest {hi:.2f} ({len(mismatched)} pairs)")
+    return 0
+
+
+def _timing(matrix, judge_job, options) -> int:
+    """This process's CPU seconds judging three models' PrusaSlicer G-code alone and as a pair."""
+    import time
+
+    for name in ("bracket", "testmodel", "skull"):
+        mesh = slicing.fitted_mesh(matrix.models[name])
+        gcode = slicing.slice_model(matrix.models[name], matrix.configs["prusa-defaults"])
+        judge_job(None, gcode, options())  # warm: imports, caches
+        for label, job in (("G-code alone", (None, gcode)), ("pair", (mesh, gcode))):
+            spent = []
+            for _ in range(3):
+                start = time.process_time()
+                judge_job(*job, options())
+                spent.append(time.process_time() - start)
+            print(f"{name:10s} {label:12s} CPU {min(spent):.2f} s (best of 3)", flush=True)
     return 0
 
 
