@@ -44,6 +44,8 @@ def _workers(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", metavar="MODEL",
                         help="STL/OBJ/PLY/OFF/3MF/.xyz model (optionally .gz), or a G-code file")
+    parser.add_argument("--gcode", metavar="FILE",
+                        help="the model's G-code: judge the pair as the daemon does (the G-code decides; docs/pairs.md)")
     res = parser.add_argument_group("resolution (default: a profile's values, else 0.2 mm layers, 0.4 mm xy)")
     res.add_argument("--profile", metavar="NAME|PATH", help="printer profile (profiles/*.toml) or a TOML file")
     res.add_argument("--layer-height", type=_positive_mm, metavar="MM", help="layer height dz")
@@ -82,8 +84,13 @@ def run(args: argparse.Namespace) -> int:
     options = _options(args)
     options.progress = None if args.quiet else ProgressBar.for_stderr()
     is_gcode = Path(args.model).suffix.lower() in GCODE_SUFFIXES
+    if args.gcode and is_gcode:
+        from gatekeeper.errors import ModelError
+
+        raise ModelError("--gcode pairs a model with its G-code, and this file is G-code already", args.model)
+    model, gcode = (None, args.model) if is_gcode else (args.model, args.gcode)
     try:
-        outcome = judge_job(None if is_gcode else args.model, args.model if is_gcode else None, options)
+        outcome = judge_job(model, gcode, options)
     finally:
         if options.progress is not None:
             options.progress.close()
@@ -135,6 +142,20 @@ def _options(args: argparse.Namespace):
 
 
 # --------------------------------------------------------------------------- outputs
+
+
+def _pair_lines(report) -> list[str]:
+    """A pair's model verdict and cross-check, as `format_summary` lines (none for a single file)."""
+    pm, cc = report.paired_model, report.cross_check
+    if pm is None:
+        return []
+    lines = [f"model alone  {pm.verdict.decision.upper()} ({pm.model.path})"]
+    if cc is not None:
+        agrees = {True: "agree", False: "DISAGREE", None: "not compared"}[cc.agrees]
+        lines.append(f"cross-check  {agrees}: {len(cc.copies)} cop{'y' if len(cc.copies) == 1 else 'ies'} of the model "
+                     f"on the plate, {cc.layers_compared} layers compared ({cc.status})")
+        lines.extend(f"  {sentence}" for sentence in cc.sentences)
+    return lines
 
 
 def _call_writer(module_name: str, function: str, outcome, path: str) -> None:
@@ -275,6 +296,7 @@ def format_summary(report) -> str:
     from gatekeeper.report.plate import objects_text
 
     lines.extend(objects_text(report))
+    lines.extend(_pair_lines(report))
     lines.append(f"verdict      {v.decision.upper()}")
     lines.extend(f"  reason:  {reason}" for reason in v.reasons)
     lines.extend(f"  warning: {warning}" for warning in v.warnings)

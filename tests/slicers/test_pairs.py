@@ -196,3 +196,21 @@ def test_a_watched_queue_prints_the_gcode_of_a_sound_pair_and_holds_a_mismatched
     assert any(r.startswith("same model: not this model: ") for r in wrong.reasons), wrong.reasons
     assert_streamed_exactly_once(printer.executed, commands)  # only the pair's G-code reached the printer
     assert [c for c in printer.executed if c.startswith("M117 Held")] == ["M117 Held: wrong"]
+
+
+def test_the_cli_judges_a_pair_as_the_daemon_does():
+    """`gatekeeper analyze MODEL --gcode GCODE`: the same judge path, its exit code and summary."""
+    import sys
+
+    mesh, gcode = _sliced("bracket", "prusa-defaults")
+    _, other = _sliced("island", "prusa-defaults")  # the floating block's G-code: held, and another model
+    run = [sys.executable, "-m", "gatekeeper", "analyze", str(mesh)]
+    sound = subprocess.run([*run, "--gcode", str(gcode)], capture_output=True, text=True, timeout=300)
+    assert sound.returncode == 0, sound.stdout + sound.stderr
+    assert "model alone  RELEASE" in sound.stdout and "cross-check  agree: 1 copy" in sound.stdout, sound.stdout
+    assert re.search(r"verdict\s+RELEASE", sound.stdout), sound.stdout
+    mixed = subprocess.run([*run, "--gcode", str(other), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert mixed.returncode == 1 and mixed.stdout.startswith("HOLD"), mixed.stdout + mixed.stderr
+    twice = subprocess.run([sys.executable, "-m", "gatekeeper", "analyze", str(gcode), "--gcode", str(gcode)],
+                           capture_output=True, text=True, timeout=300)
+    assert twice.returncode == 2 and twice.stderr.count("\n") == 1 and str(gcode) in twice.stderr, twice.stderr
