@@ -131,3 +131,26 @@ def test_an_sd_release_never_skips_an_object(tmp_path, leaky_plate, capsys):
                  "--reason", "print the bracket"]) == 2
     assert "objects are skipped in a stream only" in capsys.readouterr().err
     assert list(printer.sd.folder.iterdir()) == [] and job_lines(printer.executed) == []  # nothing uploaded
+
+
+def test_the_http_api_releases_a_plate_without_an_object(tmp_path, leaky_plate):
+    """POST /api/jobs/N/release {"reason", "skip_objects"}: the same control function as the CLI."""
+    from http_helpers import call, wait_long, web_daemon
+    from test_daemon_helpers import queue_jobs
+
+    path, box = leaky_plate
+    root = tmp_path / "queue"
+    with web_daemon(root, objects=CANCELS) as (running, base, key):
+        drop(root, "plate.gcode", path.read_bytes())
+        job = wait_long(lambda: (jobs := queue_jobs(root)) and jobs[0].state == "held" and jobs[0], what="the plate held")
+        auth, url = {"X-Api-Key": key}, f"/api/jobs/{job.id}/release"
+        for bad, said in (({"skip_objects": "box.stl"}, "must be a list"), ({"skip_objects": ["lid.stl"]}, "no object 'lid.stl'")):
+            refused = call(base, "POST", url, body={"reason": "print the bracket", **bad}, headers=auth)
+            assert refused.status == 400 and said in refused.json()["error"], refused.body
+        released = call(base, "POST", url, body={"reason": "print the bracket", "skip_objects": ["box.stl"]}, headers=auth)
+        assert released.status == 200 and released.json()["skip_objects"] == ["box.stl"], released.body
+        job = wait_long(lambda: (j := queue_jobs(root)[0]).state == "awaiting_clear" and j, what="the plate printed")
+        printer = running.printer
+    released_by = [t for t in job.transitions if t.to_state == "ready"][-1]
+    assert released_by.actor == "key alice" and "without object(s) 'box.stl'" in released_by.reason
+    assert _laid(printer, box) == 0 and _laid(printer, _bracket(path)) > 100

@@ -24,7 +24,8 @@ __all__ = ["routes"]
 routes = web.RouteTableDef()
 _MAX_JSON = 64 * 1024
 _ACTIONS = {
-    "release": lambda ctx, q, i, reason, who: control.release_job(q, i, reason, config=ctx.config, who=who),
+    "release": lambda ctx, q, i, reason, who, skip_objects=(): control.release_job(
+        q, i, reason, config=ctx.config, who=who, skip_objects=skip_objects),
     "hold": lambda ctx, q, i, reason, who: control.hold_job(q, i, reason, who=who),
     "retry": lambda ctx, q, i, reason, who, settings=None: control.retry_job(q, i, reason, settings=settings, who=who),
     "cancel": lambda ctx, q, i, reason, who: control.cancel_job(q, i, reason, who=who),
@@ -76,6 +77,14 @@ def _retry_settings(data: dict):
     return settings
 
 
+def _skip_objects(data: dict) -> list[str]:
+    """The body's "skip_objects": the names (or numbers) of a plate's objects to print without (docs/plates.md)."""
+    given = data["skip_objects"]
+    if not isinstance(given, list) or not all(isinstance(n, (str, int)) and not isinstance(n, bool) for n in given):
+        raise _bad("skip_objects must be a list of object names or numbers")
+    return [str(n) for n in given]
+
+
 def _bad(message: str) -> web.HTTPBadRequest:
     return web.HTTPBadRequest(text=json.dumps({"error": message}), content_type="application/json")
 
@@ -115,6 +124,8 @@ async def get_job(request: web.Request) -> web.Response:
 async def post_job_action(request: web.Request) -> web.Response:
     """release (a reason is required) | hold | retry | cancel | remove, body {"reason": TEXT}.
 
+    A release may carry {"skip_objects": ["box.stl"]}: the plate is printed without them (M486).
+
     A retry may carry {"settings": {"units": "m", "up": "y", "scale_to_height_mm": 40, "supports": true,
     "profile": NAME}} (daemon/job_settings.JobSettings).
     """
@@ -127,11 +138,13 @@ async def post_job_action(request: web.Request) -> web.Response:
     extra = {}
     if request.match_info["action"] == "retry":
         extra["settings"] = _retry_settings(data)
+    if request.match_info["action"] == "release" and "skip_objects" in data:
+        extra["skip_objects"] = _skip_objects(data)
     try:
         job = await ctx.run(action, ctx, ctx.queue, int(request.match_info["job_id"]), _reason(data), who, **extra)
     except QueueError as exc:
         return _queue_error(exc)
-    except GatekeeperError as exc:  # a retry's profile that does not load
+    except GatekeeperError as exc:  # a retry's profile that does not load, an object not on the plate
         return json_error(400, exc.problem)
     return web.json_response(views.job_summary(job))
 
