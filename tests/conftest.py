@@ -35,13 +35,24 @@ def pytest_collection_modifyitems(config, items):
                 if "corpus_dir" in getattr(item, "fixturenames", ()) and item.get_closest_marker("corpus") is None]
     if unmarked:
         raise pytest.UsageError("tests that read the corpus must be marked @pytest.mark.corpus: " + ", ".join(unmarked))
+    if _corpus_absent():  # the marker alone skips too: a test may reach the corpus through a helper
+        for item in items:
+            if item.get_closest_marker("corpus") is not None:
+                item.add_marker(pytest.mark.skip(reason=_corpus_absent()))
     _deselect_slicer_matrix(config, items)
+
+
+def _corpus_absent() -> str | None:
+    """Why the corpus tests skip, or None when the corpus is there."""
+    if (CORPUS / "manifest.csv").is_file():
+        return None
+    return f"the model corpus is absent: no {CORPUS}/manifest.csv (set GATEKEEPER_CORPUS)"
 
 
 @pytest.fixture(scope="session")
 def corpus_dir() -> Path:
-    if not (CORPUS / "manifest.csv").is_file():
-        pytest.skip(f"the model corpus is absent: no {CORPUS}/manifest.csv (set GATEKEEPER_CORPUS)")
+    if _corpus_absent():
+        pytest.skip(_corpus_absent())
     return CORPUS
 
 
