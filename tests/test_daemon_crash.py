@@ -54,7 +54,10 @@ def _settle(printer, quiet_s: float = 0.3) -> None:
 def _children(pid: int) -> list[int]:
     kids = []
     for task in Path(f"/proc/{pid}/task").iterdir():
-        kids += [int(k) for k in (task / "children").read_text().split()]
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except FileNotFoundError:  # a thread that ended while the tasks were listed
+            continue
     return kids
 
 
@@ -98,7 +101,10 @@ def test_kill_9_during_analysis_then_restart_analyses_it_again(tmp_path, pty_pri
     log = tmp_path / "daemon.log"
     proc = start_watch(config, device, log)
     try:
-        wait_for(lambda: _analysing(root, jobs), what=f"{jobs} job(s) to be analysing")
+        # the journal says "analysing" as the job is handed over; its worker process may still be
+        # starting (an extra worker starts on demand), so wait for both before the kill
+        wait_for(lambda: _analysing(root, jobs) and len(_children(proc.pid)) >= jobs,
+                 what=f"{jobs} job(s) to be analysing, each in a worker process")
         workers = _children(proc.pid)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
