@@ -55,7 +55,7 @@ __all__ = [
     "config_from_text",
 ]
 
-Units = Literal["mm", "m", "inch", "cm"]  # what one unit of a model file is (models.load.UNITS_MM)
+Units = Literal["mm", "m", "inch", "cm"]  # what one unit of a model file is (models.units.UNITS_MM)
 UpAxis = Literal["x", "y", "z"]
 
 

@@ -13,6 +13,8 @@ import os
 import struct
 from pathlib import Path
 
+from gatekeeper.models.units import UNITS_MM
+
 __all__ = ["estimate_mb", "mem_available_mb", "proc_kb_field", "JobSize", "job_size", "peak_mb"]
 
 # Fitted above the peak RSS of a fresh worker judging each corpus file and 15 real slicer
@@ -25,7 +27,6 @@ MB_PER_GCODE_MB = 6.0  # the parsed moves of a G-code file, per MB of file (meas
 # Bytes of file per triangle, the corpus's smallest of each format rounded down (so triangles are over-counted)
 BYTES_PER_FACE = {".stl": 160.0, ".obj": 35.0, ".off": 24.0, ".ply": 24.0, ".3mf": 8.0}
 DEFAULT_FOOTPRINT_MM = (250.0, 210.0)  # no build volume known: a common bed
-_UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}  # models.load.UNITS_MM, without importing the loaders
 _FLOOR_AXES = {"z": (0, 1), "y": (0, 2), "x": (1, 2)}  # up axis -> the file's axes that lie on the bed
 _CHUNK_FACES = 1 << 20  # a binary STL's corners are read this many triangles at a time
 _WINDOWS, _WINDOW_BYTES = 64, 1 << 14  # a text mesh's vertex lines are read in 64 windows of 16 kB spread over it
@@ -64,7 +65,7 @@ def job_size(request) -> JobSize:
     if request.model_path:
         faces, box = _mesh_facts(Path(request.model_path), request.up)
         size.faces = faces
-        scale = _UNIT_MM.get(request.units, 1.0)
+        scale = UNITS_MM.get(request.units, 1.0)
         x, y = (box[0] * scale, box[1] * scale) if box is not None else footprint
         size.cells = max(size.cells, (min(x, footprint[0]) / xy_mm + 2) * (min(y, footprint[1]) / xy_mm + 2))
     return size

@@ -19,6 +19,7 @@ import numpy as np
 from gatekeeper.errors import ModelError
 from gatekeeper.models.formats.common import RawMesh
 from gatekeeper.models.model import LoadedModel
+from gatekeeper.models.units import UNITS_MM
 
 __all__ = ["load_model", "weld_vertices", "MAX_MODEL_BYTES", "UNITS_MM", "FORMAT_SUFFIXES"]
 
@@ -32,7 +33,6 @@ MAX_MODEL_BYTES = int(float(os.environ.get("GATEKEEPER_MAX_MODEL_MB", "512")) * 
 GZIP_HONEST_RATIO = 100
 _INFLATE_CHUNK = 16 << 20  # bytes inflated per step, so a bomb is stopped within 16 MiB of the bound
 
-UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
 FORMAT_SUFFIXES = {
     ".stl": "stl", ".ply": "ply", ".obj": "obj", ".off": "off", ".3mf": "3mf",
     ".xyz": "points", ".pts": "points", ".csv": "points", ".txt": "points", ".asc": "points",
