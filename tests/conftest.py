@@ -35,10 +35,11 @@ def pytest_collection_modifyitems(config, items):
                 if "corpus_dir" in getattr(item, "fixturenames", ()) and item.get_closest_marker("corpus") is None]
     if unmarked:
         raise pytest.UsageError("tests that read the corpus must be marked @pytest.mark.corpus: " + ", ".join(unmarked))
-    if _corpus_absent():  # the marker alone skips too: a test may reach the corpus through a helper
+    absent = _corpus_absent()
+    if absent:  # the marker alone skips too: a test may reach the corpus through a helper
         for item in items:
             if item.get_closest_marker("corpus") is not None:
-                item.add_marker(pytest.mark.skip(reason=_corpus_absent()))
+                item.add_marker(pytest.mark.skip(reason=absent))
     _deselect_slicer_matrix(config, items)
 
 
