@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from gatekeeper import __version__
+from gatekeeper.columns import column_bounds, column_min
 from gatekeeper.errors import ModelError, ResolutionError
 from gatekeeper.results import (
     SCHEMA_ANALYSIS,
@@ -272,7 +273,7 @@ def extent_problems(bounds_mm: np.ndarray, resolution: Resolution) -> list[str]:
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:
-    return np.stack([vertices.min(axis=0), vertices.max(axis=0)])  # (2, 3)
+    return column_bounds(vertices)  # (2, 3)
 
 
 def _place_on_bed(model: "LoadedModel", *, points_only: bool) -> "LoadedModel":
@@ -282,7 +283,7 @@ def _place_on_bed(model: "LoadedModel", *, points_only: bool) -> "LoadedModel":
         raise ModelError("the model has no points", model.path)
     if not np.isfinite(vertices).all():
         raise ModelError("the model has NaN or infinite coordinates", model.path)
-    placed = vertices - vertices.min(axis=0)  # (v, 3) mm; a new array, the input is untouched
+    placed = vertices - column_min(vertices)  # (v, 3) mm; a new array, the input is untouched
     faces, notes = model.faces, list(model.notes)
     if points_only:  # the vertices alone, as a bare point cloud (the paper's raw dragon)
         faces = None

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gatekeeper.columns import column_max, column_min
+
 __all__ = ["FLAT_REASON", "flat_problem"]
 
 FLAT_REASON = "the model is flat: nothing to print"
@@ -40,7 +42,7 @@ def flat_problem(vertices: np.ndarray, faces: np.ndarray | None) -> str | None:
     and body checks run only when the volume is already 0.
     """
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    centred = vertices - (vertices.min(axis=0) + vertices.max(axis=0)) / 2  # (v, 3): less rounding
+    centred = vertices - (column_min(vertices) + column_max(vertices)) / 2  # (v, 3): less rounding
     spread = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred), 0))  # (3,) ascending
     if spread[0] <= _RELATIVE_TOLERANCE * spread[2]:
         return f"{FLAT_REASON} (every point lies in one plane)"
