@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from gatekeeper.columns import column_max, column_min
 from gatekeeper.errors import ModelError
 from gatekeeper.models.formats.common import RawMesh
 from gatekeeper.models.model import LoadedModel
@@ -250,8 +251,10 @@ def _finish(path: Path, raw: RawMesh, units: str, up: str, height: float | None,
         faces = None
     elif faces is not None:
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        out_of_range = ((faces < 0) | (faces >= len(vertices))).any(axis=1)
-        if out_of_range.any():
+        # Two reductions say whether any index is out of range; the per-row mask (an axis=1
+        # reduction, 8x slower) only then.
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+            out_of_range = ((faces < 0) | (faces >= len(vertices))).any(axis=1)
             faces = faces[~out_of_range]
             notes.append(f"dropped {int(out_of_range.sum())} triangles with vertex indices out of range")
         if len(faces) == 0:
@@ -320,37 +323,66 @@ def weld_vertices(vertices: np.ndarray, faces: np.ndarray, *, tolerance: float =
 
     Notes
     -----
-    O(v log v): one argsort of a 64-bit hash of each quantised position; rows whose hashes
-    agree are compared exactly, so a hash collision can never merge two different points
-    (it falls back to an exact lexicographic sort). Like every grid weld, two copies on
-    either side of a grid boundary stay apart; at 1e-9 of the model's size that is noise.
+    O(v log v): one sort of a 64-bit hash of each quantised position. The vertices whose hash
+    another shares (the copies, and any collision) are compared exactly, so a collision never
+    merges two points. Like every grid weld, two copies on either side of a grid boundary
+    stay apart; at 1e-9 of the model's size that is noise.
     """
-    low = vertices.min(axis=0)
-    quantum = max(float(np.linalg.norm(vertices.max(axis=0) - low)) * tolerance, np.finfo(np.float64).tiny)
+    if len(vertices) < 2:
+        return vertices, faces, 0
+    low, high = column_min(vertices), column_max(vertices)
+    quantum = max(float(np.linalg.norm(high - low)) * tolerance, np.finfo(np.float64).tiny)
     bits = np.round((vertices - low) / quantum).astype(np.int64).view(np.uint64)  # (v, 3) grid cell
     with np.errstate(over="ignore"):  # column by column: numpy's axis=1 reductions are slow
         key = bits[:, 0] * _HASH[0] + bits[:, 1] * _HASH[1] + bits[:, 2] * _HASH[2]  # (v,) wrapping hash
-    v = vertices
-    order = np.argsort(key)  # (v,) positions with equal hashes become neighbours
-    sorted_bits = bits[order]
-    starts = np.ones(len(v), dtype=bool)  # (v,) True where a new distinct position starts
-    starts[1:] = _rows_differ(sorted_bits)
-    if starts.all():
+    members = _copies_by_hash(key)  # vertices that may have a copy, equal hashes together
+    if members is None:  # equal positions have equal hashes: nothing to merge
         return vertices, faces, 0
-    sorted_key = key[order]
-    if np.any(starts[1:] & (sorted_key[1:] == sorted_key[:-1])):
+    starts = np.ones(len(members), dtype=bool)  # True where a new distinct position starts
+    starts[1:] = _rows_differ(bits[members])
+    if np.any(starts[1:] & (key[members[1:]] == key[members[:-1]])):
         # Different positions share a hash (astronomically rare), so one position's copies
-        # may not be neighbours: take the exact, slower lexicographic sort instead.
-        order = np.lexsort(bits.T[::-1])
-        sorted_bits = bits[order]
-        starts[1:] = _rows_differ(sorted_bits)
-    group = np.cumsum(starts) - 1  # (v,) group of each sorted vertex
-    earliest = np.minimum.reduceat(order, np.flatnonzero(starts))  # (u,) first occurrence per group
-    representative = np.empty(len(v), dtype=np.int64)
-    representative[order] = earliest[group]  # (v,) the earliest copy of each vertex
-    keep = representative == np.arange(len(v))  # (v,) the copies that stay, in file order
+        # may not be neighbours: order them by their exact cells instead.
+        members = np.sort(members)
+        members = members[np.lexsort(bits[members].T[::-1])]
+        starts[1:] = _rows_differ(bits[members])
+    earliest = np.minimum.reduceat(members, np.flatnonzero(starts))  # (groups,) each position's first copy
+    representative = np.arange(len(vertices))
+    representative[members] = earliest[np.cumsum(starts) - 1]  # (v,) the earliest copy of each vertex
+    keep = representative == np.arange(len(vertices))  # (v,) the copies that stay, in file order
+    merged = int(len(vertices) - np.count_nonzero(keep))
+    if not merged:  # only hash collisions
+        return vertices, faces, 0
     new_index = np.cumsum(keep) - 1  # (v,) new number of each kept vertex
-    return vertices[keep], new_index[representative][faces], int(len(v) - keep.sum())
+    return vertices[keep], np.take(new_index[representative], faces), merged
+
+
+def _copies_by_hash(key: np.ndarray) -> np.ndarray | None:
+    """Indices of every vertex whose hash another shares, ordered by hash; None when none is.
+
+    An STL's corners, each repeated per facet, are all copies: one argsort orders them. A PLY's
+    or OBJ's vertices rarely repeat (the dragon: 2,100 of 437,645): sorting the keys alone
+    finds the shared ones, a bit table of their low bits and a binary search picks out the
+    vertices holding one (the dragon: 3,790), and only those are ordered (45 ms -> 20 ms).
+    Every 64th key, sorted, tells the two apart; both give the same groups.
+    """
+    sample = np.sort(key[::64])
+    if 100 * np.count_nonzero(sample[1:] == sample[:-1]) > len(sample):
+        return np.argsort(key)
+    sorted_key = np.sort(key)
+    repeated = sorted_key[1:] == sorted_key[:-1]
+    if not repeated.any():
+        return None
+    shared = sorted_key[1:][repeated]
+    shared = shared[np.flatnonzero(np.diff(shared, prepend=~shared[:1]))]  # (s,) each shared hash once
+    bits = int(min(max(16, np.ceil(np.log2(64 * len(shared)))), 24))
+    low = np.uint64((1 << bits) - 1)
+    table = np.zeros(1 << bits, dtype=bool)
+    table[(shared & low).astype(np.intp)] = True
+    maybe = np.flatnonzero(table[(key & low).astype(np.intp)])
+    at = np.minimum(np.searchsorted(shared, key[maybe]), len(shared) - 1)
+    holding = maybe[shared[at] == key[maybe]]
+    return holding[np.argsort(key[holding])]
 
 
 def _rows_differ(rows: np.ndarray) -> np.ndarray:
