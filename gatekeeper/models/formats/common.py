@@ -8,8 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gatekeeper.errors import ModelError
+from gatekeeper.models.formats import decimals
 
-__all__ = ["RawMesh", "fan_triangulate", "triangulate_polygons", "first_three", "parse_table", "tokens_per_line"]
+__all__ = ["RawMesh", "fan_triangulate", "triangulate_polygons", "first_three", "parse_table", "split_numbers",
+           "tokens_per_line"]
 
 
 @dataclass
@@ -139,18 +141,32 @@ def xyz_rows(block: bytes, rows: str, first_row: int = 1, *, skip_blank: bool = 
     if skip_blank:
         counts = counts[counts > 0]
     try:
-        flat = np.array(block.split(), dtype=np.float64)
+        flat = split_numbers(block)
     except ValueError:
         raise ModelError(f"a coordinate of the {rows}s is not a number") from None
     return first_three(flat, counts)
 
 
-def parse_table(block: bytes, dtype=np.float64, what: str = "rows") -> np.ndarray:
-    """Whitespace-separated numbers, one row per line, as an (n, columns) array (numpy's C parser).
+def split_numbers(block: bytes, dtype=np.float64) -> np.ndarray:
+    """``np.array(block.split(), dtype)``: every token of `block`, in order, as float64 or int64.
 
-    Raises ModelError (without a path; the loader adds it) when a token is not a number or
-    the rows have different lengths.
+    The exact vectorised parser (`decimals.parse_numbers`) reads plain decimals; a block it
+    refuses goes to numpy as before, which raises ValueError on a token that is not a number.
     """
+    fast = decimals.parse_numbers(block, integer=np.dtype(dtype).kind in "iu")
+    return np.array(block.split(), dtype=dtype) if fast is None else fast.astype(dtype, copy=False)
+
+
+def parse_table(block: bytes, dtype=np.float64, what: str = "rows") -> np.ndarray:
+    """Whitespace-separated numbers, one row per line, as an (n, columns) array: ``np.loadtxt``'s.
+
+    The exact vectorised parser (`decimals.parse_rows`) reads a table of plain decimals; what
+    it refuses goes to np.loadtxt, whose verdict and message stand. Raises ModelError (without
+    a path; the loader adds it) when a token is not a number or the rows have different lengths.
+    """
+    fast = decimals.parse_rows(block, dtype)
+    if fast is not None:
+        return fast
     try:
         return np.loadtxt(io.BytesIO(block), dtype=dtype, ndmin=2, comments=None)
     except ValueError as exc:

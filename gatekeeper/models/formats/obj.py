@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, tokens_per_line, triangulate_polygons, xyz_rows
+from gatekeeper.models.formats.common import RawMesh, split_numbers, tokens_per_line, triangulate_polygons, xyz_rows
 
 __all__ = ["parse_obj"]
 
@@ -64,7 +64,7 @@ def parse_obj(data: bytes, *, points_only: bool = False) -> RawMesh:
     block = _SLASH_PART.sub(b"", b"\n".join(face_lines))
     counts = tokens_per_line(block)  # (faces,) vertices per polygon
     try:
-        flat = np.array(block.split(), dtype=np.int64)
+        flat = split_numbers(block, np.int64)
     except ValueError:
         raise ModelError("OBJ face index is not an integer") from None
     base = np.repeat(np.array(face_base, dtype=np.int64), counts)

@@ -7,7 +7,7 @@ import re
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, tokens_per_line, triangulate_polygons, xyz_rows
+from gatekeeper.models.formats.common import RawMesh, split_numbers, tokens_per_line, triangulate_polygons, xyz_rows
 
 __all__ = ["parse_off"]
 
@@ -65,7 +65,7 @@ def parse_off(data: bytes, *, points_only: bool = False) -> RawMesh:
     face_block = b"\n".join(lines[body + n_vertices:])
     f_counts = tokens_per_line(face_block)
     try:
-        f_flat = np.array(face_block.split(), dtype=np.float64)  # colours may be floats
+        f_flat = split_numbers(face_block)  # colours may be floats
     except ValueError:
         raise ModelError("OFF face row holds something that is not a number") from None
     f_start = np.cumsum(f_counts) - f_counts

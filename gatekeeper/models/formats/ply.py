@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gatekeeper.errors import ModelError
-from gatekeeper.models.formats.common import RawMesh, parse_table, tokens_per_line, triangulate_polygons
+from gatekeeper.models.formats.common import RawMesh, parse_table, split_numbers, tokens_per_line, triangulate_polygons
 
 __all__ = ["parse_ply", "VertexRows"]
 
@@ -263,7 +263,7 @@ def _ascii_element(block: bytes, element: _Element):
     counts = tokens_per_line(block)
     counts = counts[counts > 0]
     try:
-        flat = np.array(block.split(), dtype=np.float64)
+        flat = split_numbers(block)
     except ValueError:
         raise ModelError(f"{what}: a token is not a number") from None
     return _variable_rows(flat, counts, element)
