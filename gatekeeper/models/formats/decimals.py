@@ -16,6 +16,7 @@ import numpy as np
 __all__ = ["parse_numbers", "parse_rows"]
 
 _POW10 = 10.0 ** np.arange(23)  # every one exact in float64: 10**22 = 2**22 * 5**22, 5**22 < 2**53
+_SIGNED_POW10 = np.concatenate([_POW10, -_POW10])  # [k + 23]: -10**k, for negative numbers
 _MAX_DIGITS = 15  # a 15-digit integer is exact in float64 (10**15 < 2**53)
 _CHUNK = 1 << 18  # bytes parsed at a time (cut after a newline): the temporaries stay in cache
 _SLOW_SHARE = 16  # more than 1 token in 16 off the fast path: let loadtxt do the block
@@ -135,11 +136,15 @@ def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, separators: 
         mant_end[exp_tok] = exps
     elif inner:
         return None  # a sign inside a token, with no exponent before it
-    dot = mant_end.copy()  # (t,) the dot, or where it would be: just past the last significand digit
-    if len(dots):
-        dot_tok = _owner(dots, start, end)
+    dot = mant_end  # (t,) the dot, or where it would be: just past the last significand digit
+    if len(dots) == len(start) and np.all(dots >= start) and np.all(dots < mant_end):
+        dot = dots  # one dot in each significand, as in most tables of decimals: no search
+        scale -= mant_end - dots - 1
+    elif len(dots):
+        dot_tok = np.searchsorted(end, dots, side="right")  # (dots,) the token holding each
         if np.any(np.diff(dot_tok) == 0) or np.any(dots >= mant_end[dot_tok]):
             return None  # two dots, or a dot in the exponent
+        dot = mant_end.copy()
         dot[dot_tok] = dots
         scale[dot_tok] -= mant_end[dot_tok] - dots - 1
     n_sig = mant_end - start - lead - (dot < mant_end)  # (t,) digits of each significand
@@ -150,11 +155,14 @@ def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, separators: 
     frac_len = mant_end - dot - (dot < mant_end)
     values = _run_value(words, dot, dot - start - lead).astype(np.float64) * _POW10[np.minimum(frac_len, 22)]
     values += _run_value(words, mant_end, frac_len)  # exact: both integers, the sum below 2**53
-    slow = (n_sig > _MAX_DIGITS) | (np.abs(scale) > 22)  # (t,) off Clinger's fast path
-    safe = np.minimum(np.abs(scale), 22)
-    values = np.where(scale >= 0, values * _POW10[safe], values / _POW10[safe])  # one rounding
-    np.negative(values, out=values, where=first == 45)
-    if np.any(slow):
+    negative = first == 45
+    if scale.max() <= 0:  # one rounding; the sign goes with the power of ten: -(m / p) == m / -p
+        values /= _SIGNED_POW10[np.maximum(scale, -22) * -1 + 23 * negative]
+    else:
+        signed = _SIGNED_POW10[np.minimum(np.abs(scale), 22) + 23 * negative]
+        values = np.where(scale >= 0, values * signed, values / signed)
+    if n_sig.max() > _MAX_DIGITS or scale.min() < -22 or scale.max() > 22:
+        slow = (n_sig > _MAX_DIGITS) | (np.abs(scale) > 22)  # (t,) off Clinger's fast path
         if np.count_nonzero(slow) * _SLOW_SHARE > len(start) + _SLOW_SHARE:
             return None
         for i in np.flatnonzero(slow):  # few: float() rounds correctly, as strtod does
@@ -180,7 +188,7 @@ def _only_separators(u: np.ndarray, separators: list[int]) -> bool:
 
 def _exponents(u: np.ndarray, exps: np.ndarray, start: np.ndarray, end: np.ndarray, inner: int):
     """(token, exponent, number of exponent digits) of the tokens with an 'e'; None when malformed."""
-    tok = _owner(exps, start, end)
+    tok = np.searchsorted(end, exps, side="right")  # (e,) the token holding each
     before = u[exps - 1]
     if np.any(np.diff(tok) == 0) or np.any(exps == start[tok]) or \
             not np.all(((before - np.uint8(48)) < 10) | (before == 46)):
@@ -200,13 +208,6 @@ def _exponents(u: np.ndarray, exps: np.ndarray, start: np.ndarray, end: np.ndarr
     value = np.where(count > 4, 10**6, value)
     value = np.where(after == 45, -value, value)
     return tok, value, int(count.sum())
-
-
-def _owner(pos: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """The token holding each byte position `pos` (sorted, each inside some token)."""
-    if len(pos) == len(start) and np.all(pos >= start) and np.all(pos < end):
-        return np.arange(len(pos))  # one per token, as in a table of decimals: no search
-    return np.searchsorted(end, pos, side="right")
 
 
 def _words(u: np.ndarray) -> np.ndarray:
