@@ -62,6 +62,9 @@ def _top_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand and return its exit code."""
+    # Before anything imports numpy: OpenBLAS would start a thread per core that spins, ~0.1-0.2 s
+    # of CPU per process, for matrix products that are 3 x 3 here (docs/performance.md, start-up).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in COMMANDS:
         parser = _top_parser()

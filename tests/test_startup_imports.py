@@ -9,6 +9,7 @@ command and reports its sys.modules; nothing is timed.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -30,20 +31,28 @@ NOT_NEEDED = [
 ]
 
 PROBE = """
-import json, sys
+import json, os, sys
 from gatekeeper.cli import main
 code = main(sys.argv[1:])
 sys.stdout.flush()
-print("\\nMODULES " + json.dumps([code, sorted(sys.modules)]))
+threads = len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else None
+print("\\nMODULES " + json.dumps([code, sorted(sys.modules), threads]))
 """
 
 
-def _modules_of(*argv: str) -> tuple[int, set[str]]:
-    proc = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, timeout=120)
+def _run(*argv: str, env: dict | None = None) -> tuple[int, set[str], int | None]:
+    """The exit code, the modules imported and the OS threads alive at the end of a fresh CLI run."""
+    proc = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, timeout=120,
+                          env=env)
     line = next((l for l in proc.stdout.splitlines() if l.startswith("MODULES ")), None)
     assert line is not None, proc.stdout[-2000:] + proc.stderr[-2000:]
-    code, modules = json.loads(line[len("MODULES "):])
-    return code, set(modules)
+    code, modules, threads = json.loads(line[len("MODULES "):])
+    return code, set(modules), threads
+
+
+def _modules_of(*argv: str) -> tuple[int, set[str]]:
+    code, modules, _ = _run(*argv)
+    return code, modules
 
 
 def _imported(name: str, modules: set[str]) -> bool:
@@ -75,3 +84,14 @@ def test_a_graph_asked_for_brings_networkx(cloud, tmp_path):
     code, modules = _modules_of("analyze", str(cloud), "--quiet", "--graph", str(tmp_path / "g.json"))
     assert code in (0, 1) and _imported("networkx", modules)
     assert json.loads((tmp_path / "g.json").read_text())["filled"]["nodes"]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in /proc/self/task (Linux)")
+def test_no_blas_thread_pool_unless_the_user_asks_for_one(cloud):
+    """OpenBLAS's threads spin for ~0.1 s of CPU each as numpy loads: the CLI runs it on one thread
+    (its products are 3 x 3), and a user's own OPENBLAS_NUM_THREADS still wins."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    code, _, threads = _run("analyze", str(cloud), "--quiet", env=env)
+    assert code in (0, 1) and threads == 1  # the import prefetch thread is done too
+    _, _, threads = _run("analyze", str(cloud), "--quiet", env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    assert threads == 2
