@@ -2,6 +2,6 @@
 
 import sys
 
-from gatekeeper.cli import main
+from gatekeeper.cli import entry
 
-sys.exit(main())
+sys.exit(entry())

@@ -19,7 +19,7 @@ import sys
 from gatekeeper import __version__
 from gatekeeper.errors import GatekeeperError
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "entry", "COMMANDS"]
 
 # name -> (module, one-line help); the order is the order of `gatekeeper --help`.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -58,6 +58,21 @@ def _top_parser() -> argparse.ArgumentParser:
     for name, (_module, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
     return parser
+
+
+def entry() -> int:
+    """The `gatekeeper` console script and `python -m gatekeeper`: `main`, then an exit without the
+    interpreter's last garbage collections.
+
+    The process ends here, so its objects need not be traversed once more: freezing them (gc.freeze)
+    takes ~50 ms of CPU off the exit of an analysis (docs/performance.md, start-up). Objects outside
+    reference cycles are still freed as the modules are cleared; stdout and stderr are still flushed.
+    """
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

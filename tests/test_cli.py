@@ -63,3 +63,23 @@ def test_progress_bar_counts_lines_and_resends_for_printer_print():
     assert "lines  50/200 [#######" in text and " 25.0%  resends 3" in text
     assert "lines 200/200 [" + "#" * 30 + "] 100.0%  resends 4" in text
     assert text.endswith("\n")
+
+
+def test_the_process_entry_exits_with_mains_code_and_output_without_a_last_collection(tmp_path):
+    """`python -m gatekeeper` (and the console script) run `main`, then freeze the collector so the
+    exit skips traversing every object once more; the exit code and the output are main's."""
+    probe = ("import atexit, gc, sys\n"
+             "atexit.register(lambda: sys.stderr.write(f'frozen {gc.get_freeze_count()}\\n'))\n"
+             "from gatekeeper.cli import entry\n"
+             "sys.argv = ['gatekeeper', 'analyze', sys.argv[1], '--json']\n"
+             "sys.exit(entry())\n")
+    model = tmp_path / "missing.stl"
+    proc = subprocess.run([sys.executable, "-c", probe, str(model)], capture_output=True, text=True)
+    assert proc.returncode == 2 and f"{model}: no such file" in proc.stderr  # main's error line and code
+    from gatekeeper.samples import write_samples
+
+    sample = write_samples(tmp_path, with_gcode=False)["good.stl"]
+    proc = subprocess.run([sys.executable, "-c", probe, str(sample)], capture_output=True, text=True)
+    assert proc.returncode in (0, 1) and proc.stdout.rstrip().endswith("}")  # the whole JSON report
+    frozen = int(proc.stderr.split("frozen ")[1].split()[0])
+    assert frozen > 10_000  # the analysis' objects, left to the exit
