@@ -82,13 +82,13 @@ def parse_rows(block: bytes, dtype=np.float64) -> np.ndarray | None:
 def _chunks(block: bytes, integer: bool, rows: bool = False):
     """(values, tokens per line or None) of the whole block, a chunk of lines at a time; None if refused."""
     u = np.frombuffer(block, dtype=np.uint8)
-    separators = [10] + [c for c in (9, 13) if bytes([c]) in block]  # the control bytes split() and loadtxt agree on
+    rare = {c for c in b"\t\r+eE" if bytes([c]) in block}  # bytes worth a pass over the chunk only if present
     values, per_line = [], []
     at = 0
     while at < len(u):
         cut = block.find(b"\n", at + _CHUNK)
         stop = len(u) if cut < 0 else cut + 1
-        parsed = _chunk(block, u[at:stop], at, integer, separators)
+        parsed = _chunk(block, u[at:stop], at, integer, rare)
         if parsed is None:
             return None
         values.append(parsed[0])
@@ -100,30 +100,32 @@ def _chunks(block: bytes, integer: bool, rows: bool = False):
     return np.concatenate(values), (np.concatenate(per_line) if rows else None)
 
 
-def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, separators: list[int]):
+def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, rare: set[int]):
     """(values, token starts) of one chunk `u`, a view of `block` at `offset`; None if refused."""
     solid = np.zeros(len(u) + 2, dtype=bool)  # a False on each side, so every token has both edges
     np.greater(u, 32, out=solid[1:-1])
     edges = np.flatnonzero(solid[1:] != solid[:-1])
     start, end = edges[0::2], edges[1::2]  # (t,) first byte of each token, one past its last
-    if not _only_separators(u, separators):
+    if not _only_separators(u, rare):
         return None
     if len(start) == 0:  # blank lines only
         return np.zeros(0, dtype=np.int64 if integer else np.float64), start
-    digit = (u - np.uint8(48)) < 10  # (n,) bool
-    special = np.flatnonzero(np.greater(solid[1:-1], digit, out=solid[1:-1]))  # solid bytes that are not digits
-    kind = u[special]
-    sign = (kind == 45) | (kind == 43)
-    signs, dots, exps = special[sign], special[kind == 46], special[(kind | 32) == 101]  # e or E
-    if len(signs) + len(dots) + len(exps) != len(special) or (integer and len(signs) != len(special)):
+    n_solid = int(end.sum() - start.sum())
+    n_digits = int(np.count_nonzero((u - np.uint8(48)) < 10))
+    n_signs = int(np.count_nonzero(u == 45)) + (int(np.count_nonzero(u == 43)) if 43 in rare else 0)
+    dots = np.flatnonzero(u == 46) if not integer else np.zeros(0, dtype=np.intp)
+    exps = np.flatnonzero((u | 32) == 101) if (rare & {69, 101} and not integer) else np.zeros(0, dtype=np.intp)
+    if n_digits + n_signs + len(dots) + len(exps) != n_solid:
         return None  # a byte that is no part of a decimal number (of an integer: no '.' or 'e' either)
     first, last = u[start], u[end - 1]
-    lead = (first == 45) | (first == 43)  # (t,) a sign opens the token
-    if not np.all(((last - np.uint8(48)) < 10) | (last == 46)):
-        return None  # '5e', '+', '1e-'
-    inner = len(signs) - int(np.count_nonzero(lead))
+    negative = first == 45  # (t,) bool
+    lead = (negative | (first == 43)) if 43 in rare else negative  # (t,) a sign opens the token
+    digit_last = (last - np.uint8(48)) < 10
+    if not np.all(digit_last if integer else digit_last | (last == 46)):
+        return None  # '5e', '+', '1e-' (and an integer's '5.')
+    inner = n_signs - int(np.count_nonzero(lead)) if n_signs else 0
     if integer:
-        return _integers(u, start, end, lead, inner)
+        return _integers(u, start, end, lead, negative if n_signs else None, inner)
     mant_end = end.copy()  # (t,) one past the significand: its 'e', or the token's end
     scale = np.zeros(len(start), dtype=np.int64)  # (t,) the power of ten the significand is multiplied by
     n_exp_digits = 0
@@ -148,18 +150,19 @@ def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, separators: 
         dot[dot_tok] = dots
         scale[dot_tok] -= mant_end[dot_tok] - dots - 1
     n_sig = mant_end - start - lead - (dot < mant_end)  # (t,) digits of each significand
-    n_digits = int(end.sum() - start.sum()) - len(special)
     if n_sig.min() < 1 or int(n_sig.sum()) + n_exp_digits != n_digits:
         return None  # '.', '-.', '.e5'
     words = _words(u)
     frac_len = mant_end - dot - (dot < mant_end)
     values = _run_value(words, dot, dot - start - lead).astype(np.float64) * _POW10[np.minimum(frac_len, 22)]
     values += _run_value(words, mant_end, frac_len)  # exact: both integers, the sum below 2**53
-    negative = first == 45
+    power = np.minimum(np.abs(scale), 22)
+    if n_signs:
+        power += 23 * negative
     if scale.max() <= 0:  # one rounding; the sign goes with the power of ten: -(m / p) == m / -p
-        values /= _SIGNED_POW10[np.maximum(scale, -22) * -1 + 23 * negative]
+        values /= _SIGNED_POW10[power]
     else:
-        signed = _SIGNED_POW10[np.minimum(np.abs(scale), 22) + 23 * negative]
+        signed = _SIGNED_POW10[power]
         values = np.where(scale >= 0, values * signed, values / signed)
     if n_sig.max() > _MAX_DIGITS or scale.min() < -22 or scale.max() > 22:
         slow = (n_sig > _MAX_DIGITS) | (np.abs(scale) > 22)  # (t,) off Clinger's fast path
@@ -170,20 +173,21 @@ def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, separators: 
     return values, start
 
 
-def _integers(u: np.ndarray, start: np.ndarray, end: np.ndarray, lead: np.ndarray, inner: int):
+def _integers(u: np.ndarray, start: np.ndarray, end: np.ndarray, lead: np.ndarray, negative, inner: int):
     """(values int64, start) of a chunk whose tokens are [+-]digits; None when one is not or is too long."""
     n_digits = end - start - lead
     if inner or n_digits.min() < 1 or n_digits.max() > _MAX_DIGITS:
         return None
-    values = _run_value(_words(u), end, n_digits).astype(np.int64)
-    np.negative(values, out=values, where=u[start] == 45)
+    values = _run_value(_words(u), end, n_digits).view(np.int64)  # below 10**15: the same bits
+    if negative is not None:
+        np.negative(values, out=values, where=negative)
     return values, start
 
 
-def _only_separators(u: np.ndarray, separators: list[int]) -> bool:
-    """True when the chunk's control bytes (< 32) are all `separators` (LF, and tab or CR if any)."""
+def _only_separators(u: np.ndarray, rare: set[int]) -> bool:
+    """True when the chunk's control bytes (< 32) are LF, tab and CR only: those split() and loadtxt agree on."""
     control = int(np.count_nonzero(u < 32))
-    return control == sum(int(np.count_nonzero(u == c)) for c in separators)
+    return control == sum(int(np.count_nonzero(u == c)) for c in (10, 9, 13) if c == 10 or c in rare)
 
 
 def _exponents(u: np.ndarray, exps: np.ndarray, start: np.ndarray, end: np.ndarray, inner: int):
@@ -219,8 +223,9 @@ def _words(u: np.ndarray) -> np.ndarray:
 
 def _run_value(words: np.ndarray, stop: np.ndarray, length: np.ndarray) -> np.ndarray:
     """The integer spelt by the digits u[stop - length:stop] of each token, (t,) uint64; length <= 16."""
-    value = _eight_digits(words[stop], np.minimum(length, 8))
-    long = np.flatnonzero(length > 8)
+    longest = int(length.max())
+    value = _eight_digits(words[stop], np.minimum(length, 8) if longest > 8 else length)
+    long = np.flatnonzero(length > 8) if longest > 8 else ()
     if len(long):
         high = _eight_digits(words[stop[long] - 8], np.minimum(length[long] - 8, 8))
         value[long] += high * np.uint64(10**8)
