@@ -11,9 +11,6 @@ return None, so the caller's own parser and its error messages decide.
 
 from __future__ import annotations
 
-import os
-import threading
-
 import numpy as np
 
 __all__ = ["parse_numbers", "parse_rows"]
@@ -22,7 +19,6 @@ _POW10 = 10.0 ** np.arange(23)  # every one exact in float64: 10**22 = 2**22 * 5
 _SIGNED_POW10 = np.concatenate([_POW10, -_POW10])  # [k + 23]: -10**k, for negative numbers
 _MAX_DIGITS = 15  # a 15-digit integer is exact in float64 (10**15 < 2**53)
 _CHUNK = 1 << 18  # bytes parsed at a time (cut after a newline): the temporaries stay in cache
-_THREADS = min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 _SLOW_SHARE = 16  # more than 1 token in 16 off the fast path: let loadtxt do the block
 
 
@@ -84,44 +80,24 @@ def parse_rows(block: bytes, dtype=np.float64) -> np.ndarray | None:
 
 
 def _chunks(block: bytes, integer: bool, rows: bool = False):
-    """(values, tokens per line or None) of the whole block, a chunk of lines at a time; None if refused.
-
-    Two threads share the chunks (numpy releases the GIL in its loops): on two idle cores the
-    block parses in about 0.6 of the time, the same numbers in the same order.
-    """
+    """(values, tokens per line or None) of the whole block, a chunk of lines at a time; None if refused."""
     u = np.frombuffer(block, dtype=np.uint8)
     rare = {c for c in b"\t\r+eE" if bytes([c]) in block}  # bytes worth a pass over the chunk only if present
-    cuts = [0]
-    while cuts[-1] < len(u):
-        cut = block.find(b"\n", cuts[-1] + _CHUNK)
-        cuts.append(len(u) if cut < 0 else cut + 1)
-    results: list = [None] * (len(cuts) - 1)
-
-    def work(first: int) -> None:
-        for i in range(first, len(results), _THREADS):
-            at, stop = cuts[i], cuts[i + 1]
-            parsed = _chunk(block, u[at:stop], at, integer, rare)
-            if parsed is None:
-                results[i] = False
-                return
-            results[i] = (parsed[0], _tokens_per_line(u[at:stop], parsed[1]) if rows else None)
-
-    def helper_work(first: int) -> None:
-        try:
-            work(first)
-        except Exception:  # noqa: BLE001 - e.g. MemoryError: numpy's own parser then decides, in the caller's thread
-            results[first] = False
-
-    helpers = [threading.Thread(target=helper_work, args=(k,), daemon=True) for k in range(1, min(_THREADS, len(results)))]
-    for helper in helpers:
-        helper.start()
-    work(0)
-    for helper in helpers:
-        helper.join()
-    if not results or not all(results):  # refused (False), or a helper died before its chunk (None)
+    values, per_line = [], []
+    at = 0
+    while at < len(u):
+        cut = block.find(b"\n", at + _CHUNK)
+        stop = len(u) if cut < 0 else cut + 1
+        parsed = _chunk(block, u[at:stop], at, integer, rare)
+        if parsed is None:
+            return None
+        values.append(parsed[0])
+        if rows:
+            per_line.append(_tokens_per_line(u[at:stop], parsed[1]))
+        at = stop
+    if not values:
         return None
-    values = np.concatenate([r[0] for r in results])
-    return values, (np.concatenate([r[1] for r in results]) if rows else None)
+    return np.concatenate(values), (np.concatenate(per_line) if rows else None)
 
 
 def _chunk(block: bytes, u: np.ndarray, offset: int, integer: bool, rare: set[int]):
