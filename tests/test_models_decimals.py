@@ -144,6 +144,9 @@ def test_chunks_join_without_losing_or_splitting_a_row(monkeypatch):
                     for i, (row, ks) in enumerate(zip(values, places))).encode()
     assert _same(parse_rows(block), _loadtxt(block))
     assert _same(parse_numbers(block), _split(block))
+    for at in (100, len(block) // 2, len(block) - 5):  # a refusal in any chunk refuses the block
+        bad = block[:at] + b"x" + block[at:]
+        assert parse_rows(bad) is None and parse_numbers(bad) is None
 
 
 # ---------------------------------------------------------------------------- the loaders, before and after
