@@ -246,3 +246,24 @@ def test_bad_ascii_files_keep_their_one_line_error(tmp_path, legacy, name, data)
     _assert_same_outcome(new, old, name)
     if isinstance(new, str):
         assert new.startswith(str(path) + ": ") and "\n" not in new
+
+
+def test_vertex_rows_stop_inflating_only_after_the_last_vertex_row_has_ended():
+    """VertexRows, told the inflated chunks of a points-only PLY, says True once the last vertex
+    row's newline has come (blank lines are not rows), whatever the chunk boundaries."""
+    from gatekeeper.models.formats.ply import VertexRows
+
+    head = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n" \
+           b"element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+    body = b"\n0 0 0\n\n1 0 0\n0 1.25 0\n3 0 1 2\n"
+    data = head + body
+    complete = len(head) + body.index(b"1.25 0\n") + len(b"1.25 0\n")  # bytes needed for every vertex row
+    for cut in range(1, len(data)):
+        for step in (1, 7, cut):
+            rows, done_at = VertexRows(), None
+            for at in range(0, cut, step):
+                if rows(data[at:min(at + step, cut)]):
+                    done_at = min(at + step, cut)
+                    break
+            assert (done_at is not None) == (cut >= complete), (cut, step)
+            assert done_at is None or done_at >= complete, (cut, step)

@@ -148,31 +148,37 @@ class VertexRows:
     """
 
     def __init__(self) -> None:
-        self._chunks: list[bytes] = []
+        self._head: list[bytes] = []  # the chunks until the header has ended
         self._needed: int | None = None  # rows up to the vertex element's last; -1: never stop
-        self._newlines = 0
+        self._rows = 0  # non-empty lines after the header so far
+        self._last = 10  # the byte before the next chunk (LF: a line starts there)
 
     def __call__(self, chunk: bytes) -> bool:
-        self._chunks.append(chunk)
         if self._needed is None:
-            head = b"".join(self._chunks)
+            self._head.append(chunk)
+            head = b"".join(self._head)
             end = head.find(b"end_header")
             body = head.find(b"\n", end) + 1 if end >= 0 else 0
             if body == 0:
-                self._needed = -1 if len(head) > 1 << 20 or not head.startswith(b"ply") else None
+                not_ply = not head.startswith(b"ply") and not b"ply".startswith(head)  # (a first chunk may be 1 byte)
+                self._needed = -1 if len(head) > 1 << 20 or not_ply else None
                 return False
             self._needed = _rows_to_vertices(head[:end])
-            self._newlines = head.count(b"\n", body)
-            self._body = body
-        else:
-            self._newlines += chunk.count(b"\n")
-        if self._needed < 0 or self._newlines < self._needed:
+            self._head = []
+            chunk = head[body:]
+        if self._needed < 0:
             return False
-        try:  # blank lines are not rows: check as the parser counts
-            _rows_end(b"".join(self._chunks), self._body, self._needed, "vertex")
-        except ModelError:
-            return False
-        return True
+        self._rows += _full_lines(chunk, self._last)
+        self._last = chunk[-1] if chunk else self._last
+        return self._rows >= self._needed
+
+
+def _full_lines(chunk: bytes, before: int) -> int:
+    """Newlines in `chunk` that end a non-empty line (as `_rows_end` counts rows); `before`: the byte before it."""
+    u = np.frombuffer(chunk, dtype=np.uint8)
+    newline = u == 10
+    empty = int(np.count_nonzero(newline[1:] & newline[:-1])) + int(bool(len(u)) and newline[0] and before == 10)
+    return int(np.count_nonzero(newline)) - empty
 
 
 def _rows_to_vertices(header: bytes) -> int:
