@@ -12,8 +12,11 @@ Prints, from one run on this machine:
   `judge()` called in a loop in this process on the same files (the analysis alone);
 - queue: jobs per second through `gatekeeper watch --once` in-process for --queue-files real
   files (the corpus's readable ones, manifest.csv's suggested_verdict other than "reject",
-  repeated with distinct bytes), judged 1 and then 2 at once (`[analysis] jobs`), default
-  resolution and reports: the ratio is what a second analysis slot gives on this machine;
+  repeated with distinct bytes), judged 1 and 2 at once (`[analysis] jobs`), default
+  resolution and reports, the runs interleaved 1, 2, 1, 2... (--repeat pairs) so drift on a
+  shared machine reaches both: the ratio is what a second analysis slot gives on this
+  machine. Each run prints its CPU seconds (the daemon's process, its workers, and the
+  other processes of the machine) and the machine's idle core-seconds;
 - journal: crash-consistent state changes per second (intent, folder rename, commit, all
   with synchronous=FULL) against bare SQLite INSERT + COMMIT of the same settings.
 """
@@ -30,6 +33,7 @@ import sys
 import tempfile
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,10 +146,9 @@ def distinct_copy(source: Path, target: Path, k: int) -> None:
     target.write_bytes(data)
 
 
-def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[float, dict[str, int], tuple]:
-    """Seconds for `count` corpus copies through a daemon judging `at_once` jobs at a time, the
-    final states, and (CPU seconds of the daemon's own process, of its ended workers, the mean
-    number of analyses running)."""
+def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[dict[str, int], "QueueRun"]:
+    """`count` corpus copies through a daemon judging `at_once` jobs at a time: the final states
+    (state -> jobs) and the run's times."""
     import resource
 
     from gatekeeper.config import AnalysisSettings, DaemonConfig, PrinterSettings, WatchSettings
@@ -162,9 +165,11 @@ def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[flo
     config = DaemonConfig(queue=root, printer=PrinterSettings(port=port), watch=WatchSettings(settle_s=0.0),
                           analysis=AnalysisSettings(jobs=at_once))  # otherwise the defaults users have
     cpu = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    machine = _machine_cpu()
     start = time.perf_counter()
     Daemon(config, once=True).run()
     seconds = time.perf_counter() - start
+    machine = [after - before for after, before in zip(_machine_cpu(), machine)]
     used = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     main_cpu, workers_cpu = ((u.ru_utime + u.ru_stime) - (c.ru_utime + c.ru_stime) for u, c in zip(used, cpu))
     jobs = Queue(root, create=False).jobs(transitions=True)
@@ -173,7 +178,32 @@ def bench_queue(work: Path, corpus: Path, count: int, at_once: int) -> tuple[flo
     states: dict[str, int] = {}
     for job in jobs:
         states[job.state] = states.get(job.state, 0) + 1
-    return seconds, states, (main_cpu, workers_cpu, _mean_running(jobs))
+    others = max(0.0, machine[0] - main_cpu - workers_cpu)
+    return states, QueueRun(seconds, main_cpu, workers_cpu, others, machine[1], _mean_running(jobs))
+
+
+@dataclass
+class QueueRun:
+    """One queue run: wall seconds; CPU seconds of the daemon's process, its workers and the rest
+    of the machine; the machine's idle core-seconds; analyses running, mean (journal times)."""
+
+    seconds: float
+    main_cpu: float
+    workers_cpu: float
+    others_cpu: float
+    idle_s: float
+    running: float
+
+
+def _machine_cpu() -> tuple[float, float]:
+    """(busy, idle) core-seconds of the whole machine since boot (/proc/stat; zeros where there is none)."""
+    try:
+        ticks = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:8]]
+    except (OSError, ValueError):
+        return 0.0, 0.0
+    hz = os.sysconf("SC_CLK_TCK")
+    idle = ticks[3] + ticks[4]  # idle + iowait
+    return (sum(ticks) - idle) / hz, idle / hz
 
 
 def _mean_running(jobs) -> float:
@@ -251,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"judge() in a loop {direct:.2f} s -> overhead {through / direct:.2f}x "
                   f"(+{(through - direct) / args.jobs * 1000:.0f} ms/job, worker start-up included)")
         if "queue" in parts:
-            print_queue(work, Path(args.corpus), args.queue_files)
+            print_queue(work, Path(args.corpus), args.queue_files, args.repeat)
         if "journal" in parts:
             ours, bare = bench_journal(work)
             print(f"journal state changes with a folder move: {ours:,.0f}/s, bare SQLite commits {bare:,.0f}/s "
@@ -261,16 +291,31 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def print_queue(work: Path, corpus: Path, count: int) -> None:
-    rates, before = {}, _loadavg()
-    for at_once in (1, 2):
-        seconds, states, (main_cpu, workers_cpu, running) = bench_queue(work, corpus, count, at_once)
-        rates[at_once] = count / seconds
-        shown = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
-        print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {rates[at_once]:.2f} jobs/s ({shown}); "
-              f"CPU: daemon process {main_cpu:.1f} s, workers {workers_cpu:.1f} s; analyses running: {running:.2f} on average")
-    print(f"queue   2 at once / 1 at once: {rates[2] / rates[1]:.2f}x (/proc/loadavg before {before}, after {_loadavg()}; "
-          f"{os.cpu_count()} cores)")
+def print_queue(work: Path, corpus: Path, count: int, repeat: int = 1) -> None:
+    """The queue runs, 1, 2, 1, 2... at once (`repeat` pairs), one line each, then the ratio of
+    the best and of the median jobs/s."""
+    import statistics
+
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    before = _loadavg()
+    for k in range(repeat):
+        for at_once in (1, 2):
+            runs = work / f"run{k}"
+            runs.mkdir()
+            states, run = bench_queue(runs, corpus, count, at_once)
+            seconds = run.seconds
+            shutil.rmtree(runs, ignore_errors=True)
+            rates[at_once].append(count / seconds)
+            shown = ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
+            print(f"queue   {count} corpus files, {at_once} at once: {seconds:.1f} s, {count / seconds:.2f} jobs/s ({shown}); "
+                  f"CPU s: daemon process {run.main_cpu:.1f}, workers {run.workers_cpu:.1f}, other processes "
+                  f"{run.others_cpu:.1f}; machine idle {run.idle_s:.1f} core-s; analyses running {run.running:.2f} "
+                  f"on average", flush=True)
+    best = {n: max(r) for n, r in rates.items()}
+    median = {n: statistics.median(r) for n, r in rates.items()}
+    print(f"queue   jobs/s best {best[1]:.2f} and {best[2]:.2f}, median {median[1]:.2f} and {median[2]:.2f} (1 and 2 at once)")
+    print(f"queue   2 at once / 1 at once: {best[2] / best[1]:.2f}x best of {repeat}, {median[2] / median[1]:.2f}x median "
+          f"(/proc/loadavg before {before}, after {_loadavg()}; {os.cpu_count()} cores)")
 
 
 def _loadavg() -> str:

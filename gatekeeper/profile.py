@@ -39,6 +39,7 @@ PROFILES_ENV = "GATEKEEPER_PROFILES"  # an extra folder of profiles, searched fi
 # sliced; the user's CLI/config choice beats what the printer reports; the printer's own
 # report beats the catalogue profile; the generic profile fills what is left.
 _LEVELS = ("gcode", "cli", "printer", "profile", "default")
+_LOADED: dict[tuple, "PrinterProfile"] = {}  # (device, inode, size, mtime, ctime) -> its profile: a changed file is read again
 _FIELDS = ("layer_height_mm", "xy_mm", "overlap_mm", "build_volume_mm", "nozzle_diameter_mm", "filament_diameter_mm")
 
 
@@ -165,6 +166,10 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
             known = ", ".join(list_profiles()) or "none"
             raise ProfileError(f"unknown printer profile '{text}' (known: {known})")
     try:
+        st = path.stat()
+        seen = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        if seen in _LOADED:  # the daemon asks for every profile with each job (profile = "auto")
+            return _LOADED[seen].model_copy(deep=True)
         text = path.read_text(encoding="utf-8")
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -173,9 +178,11 @@ def load_profile(name_or_path: str | os.PathLike) -> PrinterProfile:
         raise ProfileError(f"cannot read: {exc}", path) from None
     data.setdefault("name", path.stem)
     try:
-        return PrinterProfile.model_validate(data)
+        profile = PrinterProfile.model_validate(data)
     except ValidationError as exc:
         raise ProfileError(_format_validation(exc, text), path) from None
+    _LOADED[seen] = profile.model_copy(deep=True)
+    return profile
 
 
 def default_overlap_mm(layer_height_mm: float) -> float:

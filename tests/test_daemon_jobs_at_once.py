@@ -17,8 +17,9 @@ import pytest
 import trimesh
 
 from gatekeeper.daemon import analysis_pool
-from gatekeeper.daemon.analysis_memory import BASE_MB, BYTES_PER_FACE, estimate_mb, job_size, mem_available_mb
-from gatekeeper.daemon.analysis_pool import AnalysisPool, Limits, machine_cores, plan_limits
+from gatekeeper.daemon import analysis_memory
+from gatekeeper.daemon.analysis_memory import BASE_MB, BYTES_PER_FACE, Estimate, estimate_mb, job_size, mem_available_mb
+from gatekeeper.daemon.analysis_pool import AnalysisPool, Limits, _Running, machine_cores, plan_limits
 from gatekeeper.daemon.worker import JudgeRequest
 from gatekeeper.samples import bracket_gcode, good_bracket
 from test_daemon_helpers import (DaemonThread, assert_streamed_exactly_once, drop, gcode_commands, job_lines, make_config,
@@ -101,6 +102,67 @@ def test_the_estimate_of_unreadable_or_compressed_files(tmp_path):
     packed.write_bytes(gzip.compress(b"solid x\n" + b" " * 1_000_000))
     assert job_size(_request(packed)).faces == pytest.approx(1_000_008 / BYTES_PER_FACE[".stl"])  # the inflated size
     assert estimate_mb(_request(tmp_path / "gone.stl")) == BASE_MB
+
+
+_FDM = {"layer_height_mm": 0.2, "xy_mm": 0.4}
+_RESIN = {"layer_height_mm": 0.05, "xy_mm": 0.05}
+
+
+def _bound_and_read(request, processes=1):
+    return estimate_mb(request, processes, read=False), estimate_mb(request, processes)
+
+
+def test_the_bound_from_the_file_sizes_is_never_below_the_read_estimate(tmp_path):
+    import gzip
+
+    wide = _box_stl(tmp_path / "wide.stl", (180, 150, 10))
+    box = trimesh.creation.box(extents=(180, 150, 10))
+    (tmp_path / "wide.obj").write_text(box.export(file_type="obj"))
+    (tmp_path / "wide-ascii.stl").write_text(box.export(file_type="stl_ascii"))
+    (tmp_path / "wide.stl.gz").write_bytes(gzip.compress(wide.read_bytes()))
+    (tmp_path / "empty.stl").write_bytes(b"")
+    gcode = tmp_path / "part.gcode"
+    gcode.write_text("\n".join(bracket_gcode()) + "\n")
+    for name in ("wide.stl", "wide.obj", "wide-ascii.stl", "wide.stl.gz", "empty.stl"):
+        for resolution in (_FDM, _RESIN):
+            for processes in (1, 2):
+                bound, read = _bound_and_read(_request(tmp_path / name, gcode, cli_resolution=resolution), processes)
+                assert bound >= read, (name, resolution, processes)
+    bound, read = _bound_and_read(_request(wide, cli_resolution=_RESIN))
+    assert bound > read  # the bed, not the part's footprint: the bound errs high
+
+
+@pytest.mark.corpus
+def test_the_bound_is_never_below_the_read_estimate_on_the_corpus(corpus_dir):
+    for path in sorted(corpus_dir.iterdir()):
+        if path.name == "manifest.csv":
+            continue
+        for resolution in (_FDM, _RESIN):
+            bound, read = _bound_and_read(_request(path, cli_resolution=resolution))
+            assert bound >= read, (path.name, resolution)
+
+
+def test_the_files_are_read_only_when_the_bound_does_not_settle_a_start(tmp_path, monkeypatch):
+    first, second = _box_stl(tmp_path / "first.stl", (180, 150, 10)), _box_stl(tmp_path / "second.stl", (20, 20, 10))
+    reads = []
+    real = analysis_memory._binary_stl
+    monkeypatch.setattr(analysis_memory, "_binary_stl", lambda path, size: reads.append(path.name) or real(path, size))
+    pool = AnalysisPool(plan_limits(2, None, 2), timeout_s=60, max_jobs=5)  # no worker process is started here
+    running, candidate = (Estimate(_request(p, cli_resolution=_RESIN)) for p in (first, second))
+    pool._running[0] = _Running(1, 1, running)  # as if `first` were being analysed (its worker holds nothing yet)
+    for available, fits in ((1e9, True), (None, True)):
+        monkeypatch.setattr(analysis_pool, "mem_available_mb", lambda available=available: available)
+        assert pool.fits(candidate)[0] is fits
+    assert reads == []  # plenty of memory (or none known): the sizes settled it
+    spare = analysis_pool.RESERVE_MB + candidate.read() + running.read()
+    assert sorted(reads) == ["first.stl", "second.stl"]
+    assert candidate.bound + running.bound > spare  # the bounds alone would not fit...
+    reads.clear()
+    monkeypatch.setattr(analysis_pool, "mem_available_mb", lambda: spare)
+    assert pool.fits(candidate)[0] is True  # ...the read estimates do
+    monkeypatch.setattr(analysis_pool, "mem_available_mb", lambda: spare - 1)
+    assert pool.fits(candidate)[0] is False
+    assert reads == []  # each file was read once, above, and remembered
 
 
 def test_a_2_gb_pi_runs_small_jobs_side_by_side_but_one_resin_job_at_a_time(tmp_path):
@@ -195,6 +257,9 @@ def test_a_killed_worker_fails_only_its_own_job_and_the_other_analysis_goes_on(t
 def test_a_job_that_does_not_fit_in_memory_waits_for_the_running_one(tmp_path, monkeypatch, caplog):
     # The machine's MemAvailable is the one value made up here: room for one small analysis at a time.
     monkeypatch.setattr(analysis_pool, "mem_available_mb", lambda: analysis_pool.RESERVE_MB + BASE_MB * 0.5)
+    beside = []  # how many analyses were running as each one started
+    submit = AnalysisPool.submit
+    monkeypatch.setattr(AnalysisPool, "submit", lambda pool, *a: beside.append(len(pool.running)) or submit(pool, *a))
     printer, port = new_sim()
     root = tmp_path / "queue"
     config = make_config(root, port, printer={"require_clear": False}, analysis={"jobs": 2})
@@ -203,10 +268,7 @@ def test_a_job_that_does_not_fit_in_memory_waits_for_the_running_one(tmp_path, m
     with DaemonThread(config):
         wait_for(lambda: len(queue_jobs(root)) == 2 and all(j.state == "done" for j in queue_jobs(root)), 60,
                  what="both jobs to print")
-    jobs = sorted(queue_jobs(root), key=lambda j: j.id)
-    left = next(t.at for t in jobs[0].transitions if t.from_state == "analysing")
-    started = next(t.at for t in jobs[1].transitions if t.to_state == "analysing")
-    assert started >= left  # one analysis at a time: the second started once the first was judged
+    assert beside == [0, 0]  # one analysis at a time: the second started once the first had ended
     assert job_lines(printer.executed) == first + second
     if machine_cores() >= 2:  # with one core the second never had a slot to wait in
         assert any("waits for memory" in r.getMessage() for r in caplog.records)

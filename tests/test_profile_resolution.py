@@ -79,6 +79,22 @@ def test_env_folder_is_searched_first(tmp_path, monkeypatch):
     assert "shop-printer" in list_profiles() and "voron-2.4-350" in list_profiles()
 
 
+def test_a_profile_file_changed_on_disk_is_read_again(tmp_path):
+    """load_profile remembers a file it read (the daemon asks with every job) until the file changes."""
+    path = tmp_path / "mine.toml"
+    body = ('display_name = "mine"\ntechnology = "fdm"\nfirmware = "marlin"\nlayer_height_mm = {}\nxy_mm = 0.4\n'
+            'build_volume_mm = [250, 210, 220]\n')
+    path.write_text(body.format("0.2"))
+    for _ in range(2):  # read, then remembered: what one caller does to its copy reaches no other
+        load_profile(path).build_volume_mm[0] = 1.0
+    assert load_profile(path).build_volume_mm == [250, 210, 220]
+    path.write_text(body.format("0.3"))  # the same size: its mtime and ctime (ns) tell the change
+    assert load_profile(path).layer_height_mm == 0.3
+    path.unlink()
+    with pytest.raises(ProfileError, match="no such profile file"):
+        load_profile(path)
+
+
 def test_defaults_are_the_generic_profile():
     r = resolve_resolution()
     assert (r.layer_height_mm, r.xy_mm, r.overlap_mm, r.build_volume_mm) == (0.2, 0.4, 0.1, [200, 200, 200])

@@ -4,7 +4,9 @@
 (a gzip file's own length field), the triangles of a binary STL and its bounding box (a strided
 read of its vertices), and the resolution the daemon knows (config > printer > profile). The
 analysis streams layer by layer, so its peak is the worker's imports, plus the mesh's own
-arrays, plus one layer's grid. The terms and how they were measured: docs/daemon.md.
+arrays, plus one layer's grid. `Estimate` tells an upper bound of it from the file sizes alone
+first and reads the files only when the bound does not settle whether a job fits. The terms and
+how they were measured: docs/daemon.md.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from pathlib import Path
 
 from gatekeeper.models.units import UNITS_MM
 
-__all__ = ["estimate_mb", "mem_available_mb", "proc_kb_field", "JobSize", "job_size", "peak_mb"]
+__all__ = ["estimate_mb", "Estimate", "mem_available_mb", "proc_kb_field", "JobSize", "job_size", "peak_mb"]
 
 # Fitted above the peak RSS of a fresh worker judging each corpus file and 15 real slicer
 # G-code files with its reports, at 0.2/0.4 and 0.05/0.05 mm (docs/daemon.md, "How much memory").
@@ -26,6 +28,7 @@ MB_PER_MILLION_CELLS = 100.0  # per process: one layer's grids and the layer bel
 MB_PER_GCODE_MB = 6.0  # the parsed moves of a G-code file, per MB of file (measured 6.2 at 18 MB)
 # Bytes of file per triangle, the corpus's smallest of each format rounded down (so triangles are over-counted)
 BYTES_PER_FACE = {".stl": 160.0, ".obj": 35.0, ".off": 24.0, ".ply": 24.0, ".3mf": 8.0}
+_BINARY_STL_BYTES_PER_FACE = 50.0  # a binary STL's record: the fewest bytes a triangle of an .stl takes
 DEFAULT_FOOTPRINT_MM = (250.0, 210.0)  # no build volume known: a common bed
 _FLOOR_AXES = {"z": (0, 1), "y": (0, 2), "x": (1, 2)}  # up axis -> the file's axes that lie on the bed
 _CHUNK_FACES = 1 << 20  # a binary STL's corners are read this many triangles at a time
@@ -47,23 +50,43 @@ def peak_mb(size: JobSize, processes: int = 1) -> float:
     return BASE_MB + processes * per_process + MB_PER_MILLION_FACES * size.faces / 1e6 + MB_PER_GCODE_MB * size.gcode_mb
 
 
-def estimate_mb(request, processes: int = 1) -> float:
-    """`peak_mb(job_size(request), processes)`; a file that cannot be read costs BASE_MB (it is held at once)."""
+def estimate_mb(request, processes: int = 1, *, read: bool = True) -> float:
+    """`peak_mb(job_size(request, read=read), processes)`; a file that cannot be read costs
+    BASE_MB (it is held at once)."""
     try:
-        return peak_mb(job_size(request), processes)
+        return peak_mb(job_size(request, read=read), processes)
     except (OSError, ValueError):
         return BASE_MB
 
 
-def job_size(request) -> JobSize:
-    """The JobSize of a JudgeRequest (worker.py) from its files and the resolution the daemon knows."""
+class Estimate:
+    """A job's estimated peak (MB) with `processes` processes: `bound` from the file sizes alone
+    (never below `read()`), `read()` from the files' contents, read once, when asked."""
+
+    def __init__(self, request, processes: int = 1):
+        self._request, self._processes = request, processes
+        self.bound = estimate_mb(request, processes, read=False)
+        self._read: float | None = None
+
+    def read(self) -> float:
+        if self._read is None:
+            self._read = estimate_mb(self._request, self._processes)
+        return self._read
+
+
+def job_size(request, *, read: bool = True) -> JobSize:
+    """The JobSize of a JudgeRequest (worker.py) from its files and the resolution the daemon knows.
+
+    read=False: from the file sizes alone, at least the read size (each triangle counted as
+    small as a binary STL's where the format may be one, the bed as the footprint).
+    """
     xy_mm, footprint = _resolution(request)
     size = JobSize()
     if request.gcode_path:
         size.gcode_mb = _inflated_bytes(Path(request.gcode_path)) / 1e6
         size.cells = (footprint[0] / xy_mm) * (footprint[1] / xy_mm)
     if request.model_path:
-        faces, box = _mesh_facts(Path(request.model_path), request.up)
+        faces, box = _mesh_facts(Path(request.model_path), request.up, read=read)
         size.faces = faces
         scale = UNITS_MM.get(request.units, 1.0)
         x, y = (box[0] * scale, box[1] * scale) if box is not None else footprint
@@ -97,11 +120,14 @@ def _inflated_bytes(path: Path) -> int:
         return max(size, struct.unpack("<I", f.read(4))[0])
 
 
-def _mesh_facts(path: Path, up: str) -> tuple[float, tuple[float, float] | None]:
-    """(triangles, extent on the bed in file units, or None) of a model file, reading little of it."""
+def _mesh_facts(path: Path, up: str, *, read: bool = True) -> tuple[float, tuple[float, float] | None]:
+    """(triangles, extent on the bed in file units, or None) of a model file, reading little of
+    it (read=False: its size alone, the triangles over-counted, no extent)."""
     name = path.name.lower()
     suffix = Path(name.removesuffix(".gz")).suffix
     size = _inflated_bytes(path)
+    if not read:
+        return size / (_BINARY_STL_BYTES_PER_FACE if suffix == ".stl" else BYTES_PER_FACE.get(suffix, 50.0)), None
     if size == 0:  # held at once as empty
         return 0.0, (0.0, 0.0)
     if name.endswith(".gz"):

@@ -3,7 +3,7 @@
 `[analysis] jobs` analyses run at once, each in its own worker process (`AnalysisWorker`);
 `[analysis] workers` is how many processes one analysis may fork for its layers. The cores
 bound the processes of all running analyses together (`plan_limits`, `AnalysisPool.share`),
-the memory each start (`AnalysisPool.fits`, with `analysis_memory.estimate_mb`). The rules and
+the memory each start (`AnalysisPool.fits`, with `analysis_memory.Estimate`). The rules and
 the measurements behind them: docs/daemon.md, "Several analyses at once".
 """
 
@@ -13,7 +13,7 @@ import logging
 import os
 from dataclasses import dataclass, field
 
-from gatekeeper.daemon.analysis_memory import mem_available_mb
+from gatekeeper.daemon.analysis_memory import Estimate, mem_available_mb
 from gatekeeper.daemon.worker import AnalysisWorker, JudgeRequest, JudgeResult
 
 __all__ = ["Limits", "plan_limits", "machine_cores", "room_for", "AnalysisPool", "RESERVE_MB"]
@@ -78,7 +78,7 @@ def room_for(estimate_mb: float, running: list[tuple[float, float]], idle_mb: fl
 class _Running:
     job_id: int
     processes: int  # the share of the cores this analysis was given
-    estimate_mb: float
+    estimate: Estimate
 
 
 class AnalysisPool:
@@ -129,27 +129,34 @@ class AnalysisPool:
         together = max(1, min(self.limits.jobs - len(self._running), waiting))
         return max(1, free // together)
 
-    def fits(self, estimate_mb: float) -> tuple[bool, float | None]:
-        """Whether an analysis of `estimate_mb` peak may start now, and the memory available.
+    def fits(self, estimate: Estimate) -> tuple[bool, float | None]:
+        """Whether an analysis of `estimate` peak may start now, and the memory available.
 
         The first analysis always may (alone, it is what one worker always did). Another
         starts when its estimate, less what an idle worker already holds, plus what the
-        running analyses may still grow by, fits in MemAvailable less RESERVE_MB.
+        running analyses may still grow by, fits in MemAvailable less RESERVE_MB. The
+        estimates' bounds are tried first: when they fit, the read estimates (never larger)
+        do too, and the files are not read.
         """
         available = mem_available_mb()
         if not self._running or available is None:
             return True, available
-        running = [(run.estimate_mb, self.slots[slot].rss_mb() or 0.0) for slot, run in self._running.items()]
+        resident = {slot: self.slots[slot].rss_mb() or 0.0 for slot in self._running}
         idle = next((w for i, w in enumerate(self.slots) if i not in self._running and w is not None), None)
-        return room_for(estimate_mb, running, (idle.rss_mb() or 0.0) if idle is not None else 0.0, available), available
+        idle_mb = (idle.rss_mb() or 0.0) if idle is not None else 0.0
+        for told in (lambda e: e.bound, Estimate.read):
+            running = [(told(run.estimate), resident[slot]) for slot, run in self._running.items()]
+            if room_for(told(estimate), running, idle_mb, available):
+                return True, available
+        return False, available
 
-    def submit(self, request: JudgeRequest, processes: int, estimate_mb: float) -> None:
+    def submit(self, request: JudgeRequest, processes: int, estimate: Estimate) -> None:
         slot = next(i for i in range(len(self.slots)) if i not in self._running)
         if self.slots[slot] is None:
             self.slots[slot] = self._new()
         request.max_workers = processes
         self.slots[slot].submit(request)
-        self._running[slot] = _Running(request.job_id, processes, estimate_mb)
+        self._running[slot] = _Running(request.job_id, processes, estimate)
 
     def wait(self, timeout_s: float) -> None:
         """Sleep until a running analysis has its result (or died), at most `timeout_s`."""

@@ -5,10 +5,11 @@ on one thread, ticks every `watch.poll_s`:
 
 1. ingest: complete files from the watcher are grouped by stem (a model waits
    `pairing_wait_s` for its G-code; with --once, files present at start-up are all there is
-   and pair at once) and claimed into the journal as jobs;
-2. analyse: the oldest queued jobs go to worker processes, `[analysis] jobs` at once, while
+   and pair at once) and claimed into the journal as jobs, CLAIMS_PER_TICK at most;
+2. collect: a finished analysis becomes `held`, `failed`, `released` (handoff) or `ready`
+   (its worker is given the next job first, then the journal is written);
+3. analyse: the oldest queued jobs go to worker processes, `[analysis] jobs` at once, while
    cores and memory allow (analysis_pool.py), in arrival order;
-3. collect: a finished analysis becomes `held`, `failed`, `released` (handoff) or `ready`;
 4. release: the oldest ready job goes to the printer thread when the printer is free (no
    job releasing, printing or awaiting a clear bed), the queue is not paused, and no
    earlier job still waits for its analysis (arrival order);
@@ -33,7 +34,7 @@ from pathlib import Path
 
 from gatekeeper.config import DaemonConfig
 from gatekeeper.port_defaults import DEFAULT_SIM_PORT, SIM_PORT_PREFIX
-from gatekeeper.daemon.analysis_memory import estimate_mb
+from gatekeeper.daemon.analysis_memory import Estimate
 from gatekeeper.daemon.analysis_pool import AnalysisPool, machine_cores, plan_limits
 from gatekeeper.daemon.job_settings import JobSettings, retry_hints
 from gatekeeper.daemon.notify import Notifier
@@ -53,6 +54,10 @@ log = logging.getLogger("gatekeeper.daemon")
 MODEL_SUFFIXES = frozenset({".stl", ".obj", ".ply", ".off", ".3mf", ".xyz", ".pts", ".asc", ".csv", ".npy",
                             ".ply.gz", ".stl.gz", ".obj.gz", ".xyz.gz"})
 GCODE_SUFFIXES = frozenset({".gcode", ".gco", ".g", ".bgcode"})
+# Files claimed per tick at most (each is hashed, copied and journaled): a burst of hundreds
+# (files present at start, an archive dropped at once) has its first analyses running while
+# the rest are claimed, instead of every core waiting for the last claim.
+CLAIMS_PER_TICK = 8
 
 
 def role_of(name: str) -> str:
@@ -126,6 +131,7 @@ class Daemon:
         self._stop_reason = "the gatekeeper service stopped"
         self._lock_fd: int | None = None
         self._first_poll_done = False
+        self._claim_more = False  # files ready to be claimed were left for the next tick
         self._sd_to_check: list[int] = []
         self._memory_wait_logged: set[int] = set()  # jobs whose wait for memory was logged (once each)
         self._stuck_logged: set[int] = set()  # jobs whose failed move was logged (once each)
@@ -159,6 +165,8 @@ class Daemon:
                 if self.once and self._idle():
                     code = self._once_summary()
                     break
+                if self._claim_more:  # a burst is being claimed: no sleep between its parts
+                    continue
                 if self.pool.busy:  # wake as soon as an analysis ends: the next job starts without a tick's delay
                     self.pool.wait(self.config.watch.poll_s)
                 else:
@@ -317,11 +325,17 @@ class Daemon:
         self._first_poll_done = True
         settled = self.watcher.pending() == 0
         wait = self.config.watch.pairing_wait_s
+        claims = 0
         for stem, group in list(self._groups.items()):
             complete = "model" in group.files and "gcode" in group.files
             if complete or now - group.first_seen >= wait or (self.once and group.at_startup and settled):
+                if claims == CLAIMS_PER_TICK:  # the rest next tick, after the analyses have been started
+                    self._claim_more = True
+                    return
                 del self._groups[stem]
                 self._claim(group)
+                claims += 1
+        self._claim_more = False
 
     def _arrive(self, path: Path, now: float, *, at_startup: bool) -> None:
         name = path.name
@@ -419,13 +433,14 @@ class Daemon:
             processes = self.pool.share(self.queue.count(["queued"]))
             if processes is None:
                 return
-            estimate = estimate_mb(self._request(job), processes)
+            estimate = Estimate(self._request(job), processes)
             fits, available = self.pool.fits(estimate)
             if not fits:
                 if job.id not in self._memory_wait_logged:
                     self._memory_wait_logged.add(job.id)
                     log.info("job %d %s waits for memory: its analysis may need %.0f MB, %.0f MB are available "
-                             "beside the %d running", job.id, _shown(job.name), estimate, available, len(self.pool.running))
+                             "beside the %d running", job.id, _shown(job.name), estimate.read(), available,
+                             len(self.pool.running))
                 return
             moved = self._move(job.id, "analysing", "analysis started", expect={"queued"})
             if moved is None:
@@ -465,8 +480,13 @@ class Daemon:
         )
 
     def _collect(self) -> None:
-        for result in self.pool.poll():
-            self._judged(result)
+        results = self.pool.poll()
+        try:
+            if results:  # the freed workers take their next jobs first; the journal's bookkeeping follows
+                self._analyse()
+        finally:
+            for result in results:
+                self._judged(result)
 
     def _judged(self, result: JudgeResult) -> None:
         root = self.queue.root

@@ -262,16 +262,21 @@ def _write_message(fd: int, message) -> None:
         data = data[written:]
 
 
+# The analysis stack imports most of its libraries inside the functions that use them (the
+# CLI's start-up); a daemon's worker takes them all at once, at its start.
 _WARM_MODULES = (
     "gatekeeper.judge", "gatekeeper.analysis", "gatekeeper.models.load", "gatekeeper.models.densify", "gatekeeper.models.containment",
-    "gatekeeper.topology.pipeline", "gatekeeper.reference", "gatekeeper.profile", "gatekeeper.rules",
+    "gatekeeper.models.flatness", "gatekeeper.models.formats.threemf", "gatekeeper.topology.pipeline",
+    "gatekeeper.topology.parallel", "gatekeeper.reference", "gatekeeper.profile", "gatekeeper.rules", "gatekeeper.policy",
+    "gatekeeper.plates", "gatekeeper.crosscheck", "gatekeeper.daemon.job_bytes",
     "gatekeeper.gcode.parse", "gatekeeper.gcode.analysis", "gatekeeper.report.json", "gatekeeper.report.html",
-    "gatekeeper.report.png",
+    "gatekeeper.report.png", "scipy.sparse.csgraph", "networkx", "manifold3d", "cc3d",
 )
 
 
 def _warm_imports() -> None:
-    """Import the analysis stack now, while the daemon connects to the printer, not in the first job."""
+    """Import the analysis stack now, while the daemon connects to the printer, not in the first job
+    (tests/test_daemon_worker_warm.py checks that a first job imports none of its libraries)."""
     import importlib
 
     for name in _WARM_MODULES:
