@@ -363,8 +363,10 @@ class AnalysisWorker:
         req_r, req_w = os.pipe()
         res_r, res_w = os.pipe()
         code = (f"from gatekeeper.daemon.worker import worker_main; worker_main({os.getpid()}, {req_r}, {res_w})")
+        # as cli.main does, whoever started the daemon: OpenBLAS's spinning threads cost each start ~0.3 s of CPU
+        env = {"OPENBLAS_NUM_THREADS": "1", **os.environ}
         self._process = subprocess.Popen([sys.executable, "-c", code], pass_fds=(req_r, res_w),
-                                         stdin=subprocess.DEVNULL, close_fds=True)
+                                         stdin=subprocess.DEVNULL, close_fds=True, env=env)
         os.close(req_r)
         os.close(res_w)
         self._to_child, self._from_child = req_w, res_r
