@@ -10,11 +10,11 @@ limit.
 from __future__ import annotations
 
 import os
-import zlib
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from isal import isal_zlib  # zlib's inflate API, ~2x its speed (ISA-L): docs/performance.md, "Loading ASCII"
 
 from gatekeeper.columns import column_max, column_min
 from gatekeeper.errors import ModelError
@@ -144,12 +144,12 @@ def _gunzip(data: bytes, limit: int, enough: Callable[[bytes], bool] | None = No
     out: list[bytes] = []
     total = 0
     while data.startswith(b"\x1f\x8b"):  # gzip may hold several members back to back
-        inflater = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        inflater = isal_zlib.decompressobj(16 + isal_zlib.MAX_WBITS)
         pending = data
         while not inflater.eof:
             try:
                 chunk = inflater.decompress(pending, min(_INFLATE_CHUNK, bound - total + 1))
-            except zlib.error as exc:
+            except isal_zlib.error as exc:
                 raise ModelError(f"corrupt gzip data: {exc}") from None
             total += len(chunk)
             out.append(chunk)
