@@ -682,10 +682,11 @@ class Queue:
         if None in digests:
             return None
         marks = ",".join("?" * len(ACTIVE_STATES))
-        for row in self._db.execute(f"SELECT * FROM jobs WHERE state IN ({marks}) ORDER BY id", sorted(ACTIVE_STATES)):
-            job = self._record(row)
-            if digests <= {f.sha256 for f in job.files if f.sha256}:
-                return job.id
+        # the stored files alone, not whole JobRecords: a burst of n files compares each with up to n jobs
+        rows = self._db.execute(f"SELECT id, data FROM jobs WHERE state IN ({marks}) ORDER BY id", sorted(ACTIVE_STATES))
+        for job_id, data in rows:
+            if digests <= {f.get("sha256") for f in json.loads(data).get("files", ()) if f.get("sha256")}:
+                return job_id
         return None
 
     def _transitions(self, job_id: int) -> list[Transition]:
