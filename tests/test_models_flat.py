@@ -119,3 +119,19 @@ def test_the_corpus_files_held_as_flat_are_the_ones_the_manifest_measures_flat(c
         if any(row[k] != "" and float(row[k]) == 0 for k in ("bbox_x", "bbox_y", "bbox_z")):
             measured_flat.add(row["file"])
     assert flat == measured_flat and len(flat) == 5, (flat, measured_flat)
+
+
+def test_signed_volumes_in_chunks_are_the_einsum_numbers(monkeypatch):
+    # The chunked column products give each face exactly a . (b x c) / 6 with np.cross's
+    # products, summed x, z, y (as numpy's einsum summed them before), whatever the chunk size.
+    import gatekeeper.models.flatness as flatness
+
+    rng = np.random.default_rng(3)
+    vertices = rng.normal(size=(400, 3)) * 10.0 ** rng.uniform(-3, 3, (400, 1))
+    faces = rng.integers(0, 400, (1000, 3))
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    cross = np.cross(b, c)
+    expected = ((a[:, 0] * cross[:, 0] + a[:, 2] * cross[:, 2]) + a[:, 1] * cross[:, 1]) / 6
+    for chunk in (7, 1000, 1 << 15):
+        monkeypatch.setattr(flatness, "_CHUNK_FACES", chunk)
+        np.testing.assert_array_equal(flatness._signed_volumes(vertices, faces), expected)

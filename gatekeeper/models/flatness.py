@@ -60,18 +60,27 @@ def flat_problem(vertices: np.ndarray, faces: np.ndarray | None) -> str | None:
     return f"{FLAT_REASON} (the mesh is closed but encloses a volume of 0 mm^3)"
 
 
+_CHUNK_FACES = 1 << 15  # faces per step of _signed_volumes: its temporaries stay in cache
+
+
 def _signed_volumes(centred: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(f,) signed volume of each face's tetrahedron with the origin, a . (b x c) / 6, mm^3.
 
     One gather per coordinate column (f, 3) and the products column by column: 5x faster
     than gathering (f, 3) corner rows for np.cross and np.einsum, and the same numbers (the
-    dot product summed x, z, y, as einsum sums three terms).
+    dot product summed x, z, y, as einsum sums three terms). In chunks of _CHUNK_FACES: the
+    dragon's temporaries at once were ~100 MB of fresh pages (45 -> 18 ms in chunks).
     """
-    x, y, z = (np.take(np.ascontiguousarray(centred[:, k]), faces) for k in range(3))  # (f, 3) each
-    cross_x = y[:, 1] * z[:, 2] - z[:, 1] * y[:, 2]
-    cross_y = z[:, 1] * x[:, 2] - x[:, 1] * z[:, 2]
-    cross_z = x[:, 1] * y[:, 2] - y[:, 1] * x[:, 2]
-    return ((x[:, 0] * cross_x + z[:, 0] * cross_z) + y[:, 0] * cross_y) / 6
+    columns = [np.ascontiguousarray(centred[:, k]) for k in range(3)]
+    det = np.empty(len(faces))
+    for start in range(0, len(faces), _CHUNK_FACES):
+        stop = start + _CHUNK_FACES
+        x, y, z = (np.take(c, faces[start:stop]) for c in columns)  # (chunk, 3) each
+        cross_x = y[:, 1] * z[:, 2] - z[:, 1] * y[:, 2]
+        cross_y = z[:, 1] * x[:, 2] - x[:, 1] * z[:, 2]
+        cross_z = x[:, 1] * y[:, 2] - y[:, 1] * x[:, 2]
+        det[start:stop] = ((x[:, 0] * cross_x + z[:, 0] * cross_z) + y[:, 0] * cross_y) / 6
+    return det
 
 
 def _closed_and_oriented(faces: np.ndarray) -> bool:
