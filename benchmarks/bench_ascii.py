@@ -1,6 +1,6 @@
 """The ASCII load with the exact decimal parser and without it (numpy's loadtxt), in one run.
 
-    flock BENCH_LOCK python benchmarks/bench_ascii.py [--repeat 5] [--dragon PATH] [--only parse|paper|mesh]
+    flock BENCH_LOCK python benchmarks/bench_ascii.py [--repeat 5] [--dragon PATH] [--only parse|gunzip|paper|mesh]
 
 Both variants are this tree; "loadtxt" is the same code with `gatekeeper.models.formats.decimals`
 switched off (its two entry points answer None, so every block goes to numpy, as before the
@@ -9,6 +9,7 @@ parser). Measured on the Stanford dragon (docs/performance.md, "Loading ASCII"):
 - parse: the vertex block (1,312,935 numbers) through `common.parse_table`, and the face block
   (871,414 rows "3 i j k") as int32, best of `--repeat` inside one process (wall and CPU);
   also the gunzip of the file as `load_model` does it, points-only (up to the vertex rows) and whole;
+- gunzip: inflating the dragon with zlib and with isal (what `_gunzip` uses), whole and its first step;
 - paper: the whole `gatekeeper analyze DRAGON --up y --scale-to-height 100 --layer-height 3.3
   --xy-resolution 1.0 --points-only --json` process, and the load time its report gives;
 - mesh: the same at `--layer-height 0.2 --xy-resolution 0.4` with the mesh: its report's load time.
@@ -114,6 +115,34 @@ def parse_figures(dragon: Path, repeat: int) -> None:
     print(f"(load {loadavg()} after)")
 
 
+def inflate_figures(dragon: Path, repeat: int) -> None:
+    """zlib against isal (what `_gunzip` uses) on the dragon: the whole file and its first 16 MiB step."""
+    import zlib
+
+    from isal import isal_zlib
+
+    raw = dragon.read_bytes()
+
+    def inflate(lib, limit=None):
+        inflater, pending, total = lib.decompressobj(16 + lib.MAX_WBITS), raw, 0
+        while not inflater.eof and (limit is None or total < limit):
+            total += len(inflater.decompress(pending, 16 << 20))
+            pending = inflater.unconsumed_tail
+        return total
+
+    print(f"\ninflating the dragon, CPU s, best of {repeat} (load {loadavg()} before):")
+    for label, limit in (("whole file", None), ("first 16 MiB step", 1)):
+        cpu = {}
+        for lib in (zlib, isal_zlib):
+            times = []
+            for _ in range(repeat):
+                start = time.process_time()
+                inflate(lib, limit)
+                times.append(time.process_time() - start)
+            cpu[lib] = min(times)
+        print(f"{label:18s} zlib {cpu[zlib]:.3f}  isal {cpu[isal_zlib]:.3f}  {cpu[zlib] / cpu[isal_zlib]:.2f}x")
+
+
 def process_figures(dragon: Path, repeat: int, label: str, options: list[str]) -> None:
     load_before = loadavg()
     rows: dict[str, dict[str, list[float]]] = {v: {"wall": [], "load": []} for v in VARIANTS}
@@ -141,15 +170,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--dragon", type=Path, default=Path(os.environ.get("GATEKEEPER_DRAGON", DRAGON)))
-    parser.add_argument("--only", choices=("parse", "paper", "mesh"), action="append")
+    parser.add_argument("--only", choices=("parse", "gunzip", "paper", "mesh"), action="append")
     args = parser.parse_args(argv)
     if not args.dragon.is_file():
         print(f"{args.dragon}: missing (set GATEKEEPER_DRAGON or run .ci/run)", file=sys.stderr)
         return 2
     compileall.compile_dir(str(ROOT / "gatekeeper"), quiet=1)
-    only = set(args.only or ("parse", "paper", "mesh"))
+    only = set(args.only or ("parse", "gunzip", "paper", "mesh"))
     if "parse" in only:
         parse_figures(args.dragon, args.repeat)
+    if "gunzip" in only:
+        inflate_figures(args.dragon, args.repeat)
     if "paper" in only:
         process_figures(args.dragon, args.repeat, "paper job (points only)", PAPER)
     if "mesh" in only:
