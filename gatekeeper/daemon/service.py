@@ -480,6 +480,8 @@ class Daemon:
         )
 
     def _collect(self) -> None:
+        if self._claim_more:  # no verdict while a burst is being claimed: a copy in it must find its original unfinished
+            return
         results = self.pool.poll()
         try:
             if results:  # the freed workers take their next jobs first; the journal's bookkeeping follows
