@@ -146,6 +146,12 @@ def test_random_small_meshes_case_found_by_hypothesis():
     test_random_small_meshes.hypothesis.inner_test(seed=184997, n_faces=8, dz=0.35, share=0.25, xy=0.1, snap=True)
 
 
+@pytest.mark.xfail(strict=True, reason="a known gap in models/densify.py: on layer 3 layer_raster counts 1,290 "
+                   "points where points_in yields 1,289; found by Hypothesis")
+def test_random_small_meshes_second_case_found_by_hypothesis():
+    test_random_small_meshes.hypothesis.inner_test(seed=9836, n_faces=4, dz=0.35, share=0.9, xy=0.1, snap=True)
+
+
 @pytest.mark.parametrize("flip", [False, True])
 def test_level_lines_on_a_steep_triangles_flat_edge_are_made(flip):
     """A wall triangle whose flat edge lies on a layer boundary keeps that boundary's whole
