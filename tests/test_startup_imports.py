@@ -93,5 +93,6 @@ def test_no_blas_thread_pool_unless_the_user_asks_for_one(cloud):
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
     code, _, threads = _run("analyze", str(cloud), "--quiet", env=env)
     assert code in (0, 1) and threads == 1  # the import prefetch thread is done too
-    _, _, threads = _run("analyze", str(cloud), "--quiet", env={**env, "OPENBLAS_NUM_THREADS": "2"})
-    assert threads == 2
+    if min(os.cpu_count() or 1, len(os.sched_getaffinity(0))) >= 2:  # OpenBLAS starts no more threads than cores
+        _, _, threads = _run("analyze", str(cloud), "--quiet", env={**env, "OPENBLAS_NUM_THREADS": "2"})
+        assert threads == 2
