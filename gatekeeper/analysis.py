@@ -198,17 +198,14 @@ def analyze_file(
     """
     t_start = time.perf_counter()
     path = Path(path)
-    if path.suffix.lower() in GCODE_SUFFIXES:    t_start = time.perf_counter()
-    path = Path(path)
     if path.suffix.lower() in GCODE_SUFFIXES:
         from gatekeeper.gcode.analysis import analyze_gcode
 
         return analyze_gcode(path, resolution=resolution, homology=homology, persistence=persistence,
                              progress=progress, workers=workers)
-    # The topology stack (scipy.ndimage, networkx) takes ~0.5 s to import, about as long as
-    # reading a big model; zlib and numpy's parsing release the GIL, so importing it on a
-    # second thread while the file is read takes most of that off the wall clock.
-    # The loader is imported first, so the two threads share as few module locks as possible.
+    # The topology stack is imported on a second thread while the file is read (inflating and
+    # numpy's loops release the GIL). The loader is imported first, so the two threads share
+    # as few module locks as possible.
     from gatekeeper.models.load import load_model
 
     prefetch = _prefetch("gatekeeper.topology.pipeline")
