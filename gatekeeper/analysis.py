@@ -115,7 +115,7 @@ def analyze_model(
     if homology not in ("euler", "ripser"):
         raise ResolutionError(f"homology must be 'euler' or 'ripser', not {homology!r}", model.path)
     placed = _place_on_bed(model, points_only=points_only)
-    bounds = _bounds(placed.vertices)  # (2, 3) mm, min corner at the origin
+    bounds = column_bounds(placed.vertices)  # (2, 3) mm, min corner at the origin
 
     unfit = extent_problems(bounds, resolution) + _flat_problems(placed)
     if unfit:  # the judge holds it: nothing below is worth computing
@@ -267,10 +267,6 @@ def extent_problems(bounds_mm: np.ndarray, resolution: Resolution) -> list[str]:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _bounds(vertices: np.ndarray) -> np.ndarray:
-    return column_bounds(vertices)  # (2, 3)
 
 
 def _place_on_bed(model: "LoadedModel", *, points_only: bool) -> "LoadedModel":

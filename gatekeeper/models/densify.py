@@ -5,7 +5,7 @@ paper's raw dragon leaks). Each slab's crossing triangles are sampled so that ne
 samples are at most xy_step apart in xy: steep triangles on level lines (or, given the layer
 grid, on the layer boundaries), the others on a barycentric grid; only the slab's part is made.
 Why this is enough, and what it costs, is in docs/topology.md ("Densifying a mesh").
-May import: numpy (the pure analysis core: no printer, no files).
+May import: numpy and the leaf columns (the pure analysis core: no printer, no files).
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from gatekeeper.columns import column_bounds
 
 __all__ = ["MeshSource", "edge_steps", "vertex_bounds"]
 
@@ -738,13 +740,10 @@ def _cell_index(coordinate: np.ndarray, origin: float, cell_mm: float, cells: in
 
 
 def vertex_bounds(vertices: np.ndarray) -> np.ndarray:
-    """[[xmin, ymin, zmin], [xmax, ymax, zmax]] of (v, 3) vertices, shape (2, 3) mm; zeros when empty.
-
-    Per-column reductions: numpy's axis=0 reduction over an (n, 3) array is several times slower.
-    """
+    """[[xmin, ymin, zmin], [xmax, ymax, zmax]] of (v, 3) vertices, shape (2, 3) mm; zeros when empty."""
     if not len(vertices):
         return np.zeros((2, 3))
-    return np.array([[vertices[:, a].min() for a in range(3)], [vertices[:, a].max() for a in range(3)]])
+    return column_bounds(vertices)
 
 
 def _xy_length(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
